@@ -1,0 +1,39 @@
+# principal-strips: every target that needs Python bootstraps .venv itself.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+PYTHON := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+CONFIG ?= hood.yaml
+OUT ?=
+Q ?=
+
+.PHONY: help setup fabricate test bench clean libusb
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
+
+setup: $(STAMP) libusb  ## create .venv and install the project (idempotent)
+
+$(STAMP): pyproject.toml
+	@test -x $(PYTHON) || $(PY) -m venv $(VENV)
+	@$(PYTHON) -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
+	@$(PYTHON) -m pip install -q --disable-pip-version-check -e '.[dev]' 2>&1 | grep -v '^WARNING: Location' || true
+	@$(PYTHON) -c 'import pipeline, numpy, scipy, pydantic, yaml' || { echo "setup: installing the project into $(VENV) failed" >&2; exit 1; }
+	@touch $(STAMP)
+
+libusb:  ## the system library libusb-1.0 (pyusb and open3d load it)
+	@bash tools/ensure_libusb.sh
+
+fabricate: setup  ## run the pipeline: make fabricate CONFIG=hood.yaml [OUT=dir] [Q=1]
+	@$(PYTHON) -m pipeline.cli fabricate "$(CONFIG)" $(if $(OUT),--out "$(OUT)") $(if $(Q),-q)
+
+test: setup  ## the whole test suite
+	@$(PYTHON) -m pytest -q
+
+bench: setup  ## benchmarks against baselines; writes out/bench.json
+	@$(PYTHON) -m bench.run
+
+clean:  ## remove outputs and caches (keeps .venv)
+	rm -rf out .pytest_cache
+	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +

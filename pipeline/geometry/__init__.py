@@ -1,0 +1,1 @@
+"""Surfaces and their differential geometry (no I/O)."""
