@@ -1,0 +1,4 @@
+"""Machine side: output dialects, machine profiles, transports, simulated devices.
+
+Imports nothing from `pipeline/` except the toolpath types.
+"""
