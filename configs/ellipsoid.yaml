@@ -1,0 +1,13 @@
+# Ellipsoid a=80, b=60, c=40 mm (paper Fig. 13, Table 2: 182 patches, 4 two-sided).
+surface:
+  kind: ellipsoid
+  a: 80
+  b: 60
+  c: 40
+net:
+  rows: 9
+  cols: 10
+strips:
+  mode: woven
+material: paper
+machine: silhouette_usb

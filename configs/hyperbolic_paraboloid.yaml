@@ -1,0 +1,12 @@
+# Hyperbolic paraboloid z = x y / c, c = 100 mm, |x|, |y| <= 100 mm (paper Fig. 21, 112 patches).
+surface:
+  kind: hyperbolic_paraboloid
+  c: 100
+  half_width: 100
+net:
+  rows: 10
+  cols: 10
+strips:
+  mode: woven
+material: pet_0.35
+machine: grbl_laser

@@ -1,0 +1,63 @@
+"""The fabricate command end to end: what a user runs, what they get, and how bad input fails."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def fabricate(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", "fabricate", *map(str, args)],
+                          cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_surface_only_config_runs_and_writes_report(tmp_path):
+    cfg = tmp_path / "egg.yaml"
+    cfg.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\n")
+    out = tmp_path / "run"
+    result = fabricate(cfg, "--out", out)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["surface"]["name"] == "ellipsoid"
+    assert report["surface"]["area_mm2"] == pytest.approx(44_618.31, rel=1e-4)  # closed form, elliptic integrals
+    assert report["surface"]["bbox_diag_mm"] == pytest.approx(2 * (80**2 + 60**2 + 40**2) ** 0.5, rel=1e-3)
+    assert report["fairing"] is None
+    assert set(report["timings_s"]) >= {"surface"}
+    assert (out / "surface.png").stat().st_size > 10_000
+    assert "surface" in result.stderr            # one line per stage
+
+
+def test_quiet_prints_nothing(tmp_path):
+    cfg = tmp_path / "egg.yaml"
+    cfg.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\noutput: {plots: false}\n")
+    result = fabricate(cfg, "--out", tmp_path / "run", "-q")
+    assert result.returncode == 0 and result.stderr == ""
+
+
+def test_bad_config_exits_2_with_one_line_and_no_output(tmp_path):
+    cfg = tmp_path / "x.yaml"
+    cfg.write_text("surface: {kind: ellipsoid, a: -3, b: 60, c: 40}\n")
+    out = tmp_path / "run"
+    result = fabricate(cfg, "--out", out)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [f"error: {cfg}: surface.a: must be > 0, got -3"]
+    assert "Traceback" not in result.stderr
+    assert not out.exists() and not Path(f"{out}.failed").exists()
+
+
+def test_failed_run_keeps_previous_output_and_marks_partial(tmp_path):
+    good = tmp_path / "job.yaml"
+    good.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\noutput: {plots: false}\n")
+    out = tmp_path / "run"
+    assert fabricate(good, "--out", out).returncode == 0
+    before = (out / "report.json").read_text()
+    # a closed surface cannot be faired into an open patch: the surface stage fails after validation
+    good.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\nfairing: {lambda_f: 0.1}\n")
+    result = fabricate(good, "--out", out)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "fairing" in result.stderr
+    assert (out / "report.json").read_text() == before
+    assert (Path(f"{out}.failed") / "error.txt").exists()
