@@ -62,7 +62,7 @@ class HyperbolicParaboloidConfig(_Model):
 
 
 class DupinCyclideConfig(_Model):
-    """Ring Dupin cyclide with Pratt's (1990) a, b, mu; c^2 = a^2 - b^2; needs c < mu <= a."""
+    """Ring Dupin cyclide with Pratt's (1990) a, b, mu; c^2 = a^2 - b^2; needs c < mu < a."""
     kind: Literal["dupin_cyclide"]
     a: float = Field(gt=0)
     b: float = Field(gt=0)
@@ -73,8 +73,8 @@ class DupinCyclideConfig(_Model):
         if self.b >= self.a:
             raise ValueError(f"b must be < a for a ring cyclide, got a={self.a}, b={self.b}")
         c = math.sqrt(self.a ** 2 - self.b ** 2)
-        if not c < self.mu <= self.a:
-            raise ValueError(f"mu must lie in (c, a] = ({c:.6g}, {self.a}] for a ring cyclide, got {self.mu}")
+        if not c < self.mu < self.a:
+            raise ValueError(f"mu must lie in (c, a) = ({c:.6g}, {self.a:g}) for a ring cyclide, got {self.mu:g}")
         return self
 
 

@@ -59,16 +59,16 @@ def draw_shaded(ax, surface: Surface, values: np.ndarray | None, uu, vv, cmap="c
 
 def plot_surface(surface: Surface, path: Path, n: int = 90) -> None:
     """`surface.png`: the surface shaded and coloured by mean curvature H [1/mm]."""
-    from .geometry.diffgeo import curvatures
+    from .geometry.diffgeo import mean_curvature
     import matplotlib.pyplot as plt
 
     uu, vv = surface_grid(surface, n)
     der = surface.evaluate(uu.ravel(), vv.ravel(), order=2)
-    mean = curvatures(der).H.reshape(uu.shape)
+    mean = mean_curvature(der).reshape(uu.shape)
     fig, ax = _figure_3d()
     mapper, pts = draw_shaded(ax, surface, mean, uu, vv)
     set_true_aspect(ax, pts.reshape(-1, 3))
-    fig.colorbar(mapper, ax=ax, shrink=0.6, label="mean curvature H [1/mm]")
+    fig.colorbar(mapper, ax=ax, shrink=0.6, pad=0.12, label="mean curvature H [1/mm]")
     ax.set_title(f"{surface.name}")
     save(fig, path)
     plt.close(fig)

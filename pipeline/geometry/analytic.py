@@ -33,53 +33,96 @@ def _indices(order: int) -> list[tuple[int, int]]:
 
 
 def _pack(values: dict[tuple[int, int], np.ndarray]) -> Derivatives:
-    return Derivatives(**{_FIELDS[ij]: arr for ij, arr in values.items()})
+    """Derivatives from (3, n) arrays keyed by multi-index.
+
+    Work is done on (3, n) buffers (contiguous rows are ~3x faster to fill than the columns
+    of an (n, 3) array); the fields are their transposes: (n, 3) views in Fortran order.
+    """
+    return Derivatives(**{_FIELDS[ij]: arr.T for ij, arr in values.items()})
 
 
-class _Trig:
-    """cos and sin of a 1-D angle array with their k-th derivatives, k = 0..3.
+# k-th derivative of cos and sin as (sign, cos-or-sin), k = 0..3
+_D_TRIG = {"c": ((1.0, "c"), (-1.0, "s"), (-1.0, "c"), (1.0, "s")),
+           "s": ((1.0, "s"), (1.0, "c"), (-1.0, "s"), (-1.0, "c"))}
 
-    `d(f, k)` for f in "1", "c", "s" is the k-th derivative of 1, cos or sin: an array, or a
-    Python float for the constant term (so constants cost no array).
+
+class _TrigProducts:
+    """Partial derivatives of products f(u) g(v), f, g in {"1", "c", "s"} (1, cos, sin), at 1-D arrays.
+
+    Every such derivative is +- one of the nine products of {1, cos u, sin u} and
+    {1, cos v, sin v}; each product array is computed once per evaluation and cached.
     """
 
-    def __init__(self, t: np.ndarray):
-        c, s = np.cos(t), np.sin(t)
-        self._table = {"c": (c, -s, -c, s), "s": (s, c, -s, -c)}
+    def __init__(self, u: np.ndarray, v: np.ndarray):
+        self.n = u.shape[0]
+        self._u = {"c": np.cos(u), "s": np.sin(u)}
+        self._v = {"c": np.cos(v), "s": np.sin(v)}
+        self._cache: dict[tuple[str, str], np.ndarray] = {}
 
-    def d(self, f: str, k: int):
-        if f == "1":
-            return 1.0 if k == 0 else 0.0
-        return self._table[f][k % 4]
+    def d(self, f: str, g: str, i: int, j: int) -> tuple[float, np.ndarray | None]:
+        """(sign, array) with d^(i+j)/du^i dv^j [f(u) g(v)] = sign * array; (0, None) if zero."""
+        if (f == "1" and i) or (g == "1" and j):
+            return 0.0, None
+        su, fu = _D_TRIG[f][i % 4] if f != "1" else (1.0, "1")
+        sv, gv = _D_TRIG[g][j % 4] if g != "1" else (1.0, "1")
+        key = (fu, gv)
+        if key not in self._cache:
+            if fu == "1" and gv == "1":
+                self._cache[key] = np.ones(self.n)
+            elif fu == "1":
+                self._cache[key] = self._v[gv]
+            elif gv == "1":
+                self._cache[key] = self._u[fu]
+            else:
+                self._cache[key] = self._u[fu] * self._v[gv]
+        return su * sv, self._cache[key]
 
 
-def _trig_poly(terms, tu: _Trig, tv: _Trig, i: int, j: int, n: int) -> np.ndarray:
-    """d^(i+j)/du^i dv^j of sum(coef * f(u) * g(v)) over `terms` = [(coef, f, g), ...]; (n,)."""
-    out = np.zeros(n)
+def _trig_poly(terms, tp: _TrigProducts, i: int, j: int, out: np.ndarray | None = None) -> np.ndarray:
+    """d^(i+j)/du^i dv^j of sum(coef * f(u) * g(v)) over `terms` = [(coef, f, g), ...]; (n,).
+
+    Written into `out` (any (n,) view, e.g. a row of a (3, n) buffer) when given.
+    """
+    out = np.empty(tp.n) if out is None else out
+    first, scratch = True, None
     for coef, f, g in terms:
-        fu, gv = tu.d(f, i), tv.d(g, j)
-        if isinstance(fu, float) and fu == 0.0 or isinstance(gv, float) and gv == 0.0:
+        sign, arr = tp.d(f, g, i, j)
+        if arr is None:
             continue
-        out += coef * fu * gv
+        if first:
+            np.multiply(arr, sign * coef, out=out)
+            first = False
+        else:
+            scratch = np.empty(tp.n) if scratch is None else scratch
+            np.multiply(arr, sign * coef, out=scratch)
+            out += scratch
+    if first:
+        out[...] = 0.0
     return out
 
 
 def _quotient(num: dict, den: dict, order: int) -> dict:
-    """Derivatives of r = N / D from those of N ((n, 3)) and D ((n,)), by the Leibniz rule.
+    """Derivatives of r = N / D from those of N ((3, n)) and D ((n,)), by the Leibniz rule.
 
     (r D)_a = N_a  =>  r_a = (N_a - sum_{b < a} C(a, b) r_b D_(a-b)) / D, with
     C(a, b) = C(i, bi) C(j, bj) for multi-indices a = (i, j), b = (bi, bj) componentwise <= a.
     """
     inv_d = 1.0 / den[(0, 0)]
     r: dict[tuple[int, int], np.ndarray] = {}
+    scratch = np.empty_like(num[(0, 0)])
     for i, j in _indices(order):
-        acc = num[(i, j)].copy()
+        acc = num[(i, j)]  # consumed: each numerator is used once
         for bi in range(i + 1):
             for bj in range(j + 1):
                 if (bi, bj) == (i, j):
                     continue
-                acc -= (comb(i, bi) * comb(j, bj)) * r[(bi, bj)] * den[(i - bi, j - bj)][:, None]
-        r[(i, j)] = acc * inv_d[:, None]
+                np.multiply(r[(bi, bj)], den[(i - bi, j - bj)], out=scratch)
+                k = comb(i, bi) * comb(j, bj)
+                if k != 1:
+                    scratch *= k
+                acc -= scratch
+        acc *= inv_d
+        r[(i, j)] = acc
     return r
 
 
@@ -125,17 +168,18 @@ class Ellipsoid(Surface):
 
     # -- evaluation
     def _evaluate(self, u, v, order):
-        n = u.shape[0]
-        tu, tv = _Trig(u), _Trig(v)
+        tp = _TrigProducts(u, v)
         a1, a2, a3 = self._semi
         c1, c2, c3 = self._cols
         values = {}
         for i, j in _indices(order):
-            out = np.empty((n, 3))
-            cv = tv.d("c", j)
-            out[:, c1] = a1 * cv * tu.d("c", i)
-            out[:, c2] = a2 * cv * tu.d("s", i)
-            out[:, c3] = a3 * tv.d("s", j) if i == 0 else 0.0
+            out = np.empty((3, tp.n))
+            for col, coef, f, g in ((c1, a1, "c", "c"), (c2, a2, "s", "c"), (c3, a3, "1", "s")):
+                sign, arr = tp.d(f, g, i, j)
+                if arr is None:
+                    out[col] = 0.0
+                else:
+                    np.multiply(arr, sign * coef, out=out[col])
             values[(i, j)] = out
         return _pack(values)
 
@@ -210,17 +254,16 @@ class HyperbolicParaboloid(Surface):
     def _evaluate(self, u, v, order):
         n = u.shape[0]
         k = 1.0 / self.c
-        zero = np.zeros((n, 3))
-        r = np.column_stack([u, v, u * v * k])
-        r_u = np.column_stack([np.ones(n), np.zeros(n), v * k])
-        r_v = np.column_stack([np.zeros(n), np.ones(n), u * k])
-        values = {(0, 0): r, (1, 0): r_u, (0, 1): r_v}
+        zero, one = np.zeros(n), np.ones(n)
+        values = {(0, 0): np.stack([u, v, u * v * k]),
+                  (1, 0): np.stack([one, zero, v * k]),
+                  (0, 1): np.stack([zero, one, u * k])}
         if order >= 2:
-            r_uv = zero.copy()
-            r_uv[:, 2] = k
-            values.update({(2, 0): zero.copy(), (1, 1): r_uv, (0, 2): zero.copy()})
+            r_uv = np.zeros((3, n))
+            r_uv[2] = k
+            values.update({(2, 0): np.zeros((3, n)), (1, 1): r_uv, (0, 2): np.zeros((3, n))})
         if order >= 3:
-            values.update({ij: zero.copy() for ij in ((3, 0), (2, 1), (1, 2), (0, 3))})
+            values.update({ij: np.zeros((3, n)) for ij in ((3, 0), (2, 1), (1, 2), (0, 3))})
         return _pack(values)
 
     def inverse(self, xyz) -> tuple[np.ndarray, np.ndarray]:
@@ -273,12 +316,14 @@ class DupinCyclide(Surface):
         self._den = [(a, "1", "1"), (-c, "c", "c")]
 
     def _evaluate(self, u, v, order):
-        n = u.shape[0]
-        tu, tv = _Trig(u), _Trig(v)
+        tp = _TrigProducts(u, v)
         num, den = {}, {}
         for i, j in _indices(order):
-            num[(i, j)] = np.column_stack([_trig_poly(t, tu, tv, i, j, n) for t in self._num])
-            den[(i, j)] = _trig_poly(self._den, tu, tv, i, j, n)
+            nij = np.empty((3, tp.n))
+            for k, terms in enumerate(self._num):
+                _trig_poly(terms, tp, i, j, out=nij[k])
+            num[(i, j)] = nij
+            den[(i, j)] = _trig_poly(self._den, tp, i, j)
         return _pack(_quotient(num, den, order))
 
     def implicit(self, xyz) -> np.ndarray:

@@ -40,9 +40,10 @@ TOL = Tolerances()
 
 @dataclass(frozen=True)
 class FundamentalForms:
-    """First (E, F, G; dimensionless for angle parameters * mm^2) and second (L, M, N) forms.
+    """First (E, F, G) and second (L, M, N) fundamental forms at n points, each (n,).
 
-    `normal` (n, 3) unit r_u x r_v; E..N (n,); `area_element` = |r_u x r_v| = sqrt(EG - F^2).
+    Units: E, F, G in mm^2 and L, M, N in mm per (parameter unit)^2; `normal` (n, 3) is the unit
+    r_u x r_v; `area_element` (n,) = |r_u x r_v| = sqrt(EG - F^2).
     """
     normal: np.ndarray
     E: np.ndarray
@@ -316,29 +317,33 @@ def _newton_umbilics(surface: Surface, u: np.ndarray, v: np.ndarray, max_step: f
 
 
 def _umbilics_in_chart(surface: Surface, n: int, max_iter: int, quality_min: float | None):
-    """(k, 3) positions of umbilics found in one chart (only where its quality is good enough)."""
+    """Umbilics found in one chart (only where its quality is good enough): (k, 2) uv, (k, 3) xyz."""
+    none = (np.empty((0, 2)), np.empty((0, 3)))
     u, v, spacing = _grid_candidates(surface, n)
     if u.size == 0:
-        return np.empty((0, 3))
+        return none
     u, v, alive = _newton_umbilics(surface, u, v, max_step=2.0 * spacing, max_iter=max_iter)
     u, v = u[alive], v[alive]
     if u.size == 0:
-        return np.empty((0, 3))
+        return none
     with np.errstate(invalid="ignore", divide="ignore"):
         um = umbilicity(surface.evaluate(u, v, order=2))
     keep = np.sqrt(um) < TOL.umbilic_accept
     if quality_min is not None:
         keep &= surface.chart_quality(u, v) >= quality_min
-    return surface.points(u[keep], v[keep]) if keep.any() else np.empty((0, 3))
+    if not keep.any():
+        return none
+    u, v = u[keep], v[keep]
+    return np.stack([u, v], -1), surface.points(u, v)
 
 
 def _merge_points(xyz: np.ndarray, tol: float) -> np.ndarray:
-    """Keep the first of every cluster of points closer than tol (mm), (k, 3)."""
-    kept: list[np.ndarray] = []
-    for p in xyz:
-        if all(np.linalg.norm(p - q) >= tol for q in kept):
-            kept.append(p)
-    return np.array(kept).reshape(-1, 3)
+    """Indices of the first point of every cluster of points closer than tol (mm)."""
+    kept: list[int] = []
+    for i, p in enumerate(xyz):
+        if all(np.linalg.norm(p - xyz[j]) >= tol for j in kept):
+            kept.append(i)
+    return np.array(kept, dtype=int)
 
 
 def find_umbilics(surface: Surface, n: int = 64, *, max_iter: int = 40) -> list[tuple[float, float]]:
@@ -358,19 +363,14 @@ def find_umbilics(surface: Surface, n: int = 64, *, max_iter: int = 40) -> list[
         found = [_umbilics_in_chart(ch, n, max_iter, TOL.chart_quality_min) for ch in atlas]
     else:
         found = [_umbilics_in_chart(surface, n, max_iter, None)]
-    xyz = _merge_points(np.concatenate(found), TOL.umbilic_merge * surface.bbox_diagonal())
+    uv = np.concatenate([f[0] for f in found])
+    xyz = np.concatenate([f[1] for f in found])
     if len(xyz) == 0:
         return []
+    idx = _merge_points(xyz, TOL.umbilic_merge * surface.bbox_diagonal())
     if atlas:
-        u, v = surface.inverse(xyz)
+        u, v = surface.inverse(xyz[idx])
     else:
-        u, v = _locate_in_chart(surface, xyz, found[0])
+        u, v = uv[idx, 0], uv[idx, 1]
     order = np.lexsort((u, v))
     return [(float(u[i]), float(v[i])) for i in order]
-
-
-def _locate_in_chart(surface: Surface, xyz: np.ndarray, all_xyz: np.ndarray):
-    """(u, v) of merged points found in `surface` itself: recompute via a nearest-candidate lookup."""
-    if hasattr(surface, "inverse"):
-        return surface.inverse(xyz)
-    raise GeometryError("internal: umbilic located without an inverse")  # replaced below

@@ -1,0 +1,603 @@
+"""Nesting: place parts true-shape on as few sheets as possible, then as densely as possible.
+
+Units: mm; sheet frame with origin at the sheet's bottom-left corner, x right, y up; angles in
+degrees, counter-clockwise (see `pipeline.toolpath`). Parts must lie inside the printable area
+(the sheet less `margin_mm` on every side) and keep `gap_mm` from each other.
+
+The engine is spyrrow (sparrow on jagua-rs), a strip packer for irregular, concave shapes with
+a minimum separation, allowed orientations, a time budget and a seed. It packs a strip of fixed
+height and minimises its length; sheets are filled one after another from it:
+  1. a pool of the largest remaining parts (about 1.3 sheets of area) is packed in a strip as
+     high as the printable area; the parts that end inside the sheet's length form the sheet;
+  2. more parts are tried on that sheet (re-packing it with them) while time is left;
+  3. at the end the last sheet's parts are tried on the emptiest earlier sheets.
+spyrrow keeps the separation from the strip's edges too, so the strip is the printable area
+grown by the gap on each side. spyrrow ignores holes: no part is nested inside another.
+Every layout is checked with shapely (`validate_sheets`): containment, no overlap, the gap.
+
+A part that fits on no sheet in any allowed rotation is split, if it carries
+meta["split_candidates"] (straight (2, 2) segments across it, the strip's quad edges), at the
+candidate nearest its middle, recursively; the pieces are named S3a, S3b, ... along the
+strip, and each seam gets matching tick marks (score layer) on both pieces: one tick at the
+first seam, two at the second, and so on. Without candidates it is a NestingError naming it.
+"""
+from __future__ import annotations
+
+import math
+import string
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .errors import GeometryError
+from .toolpath import TOL, Label, Part, PlacedPart, Sheet, rotate_translate
+
+# approximate advance of our single-stroke font per character, in capital heights (the font
+# itself lives in machines/, which pipeline/ does not import)
+_LABEL_ADVANCE = 0.95
+_TICK_LEN_MM = 3.0
+_TICK_PITCH_MM = 1.5
+_POOL_SHEETS = 1.3           # a sheet's pool holds this many sheets' worth of part area
+
+
+class NestingError(GeometryError):
+    """Parts that cannot be nested; `part_id` names the part when one is at fault."""
+
+    def __init__(self, message: str, part_id: str | None = None):
+        super().__init__(message)
+        self.part_id = part_id
+
+
+# ------------------------------------------------------------------ fitting and splitting
+
+def _angles(rotations: Sequence[float] | None, outline: np.ndarray) -> np.ndarray:
+    if rotations is not None:
+        return np.asarray(list(rotations) or [0.0], dtype=float)
+    import shapely
+    rect = np.asarray(shapely.Polygon(outline).minimum_rotated_rectangle.exterior.coords)
+    edge = rect[1] - rect[0]
+    base = math.degrees(math.atan2(edge[1], edge[0]))
+    sweep = np.arange(0.0, 180.0, 0.5)
+    return np.concatenate([[-base, 90.0 - base], sweep])
+
+
+def fitting_rotation(outline: np.ndarray, width: float, height: float,
+                     rotations: Sequence[float] | None) -> float | None:
+    """An allowed rotation (degrees) at which `outline` fits in width x height, or None.
+    rotations None: any angle (checked every 0.5 degree and at the minimum rectangle)."""
+    for a in _angles(rotations, outline):
+        pts = rotate_translate(outline, float(a), 0.0, 0.0)
+        w, h = np.ptp(pts, axis=0)
+        if w <= width + TOL.layout_mm and h <= height + TOL.layout_mm:
+            return float(a)
+    return None
+
+
+def _long_axis(outline: np.ndarray) -> np.ndarray:
+    import shapely
+    rect = np.asarray(shapely.Polygon(outline).minimum_rotated_rectangle.exterior.coords)
+    e1, e2 = rect[1] - rect[0], rect[2] - rect[1]
+    e = e1 if np.linalg.norm(e1) >= np.linalg.norm(e2) else e2
+    return e / np.linalg.norm(e)
+
+
+def _split_once(part: Part, seg: np.ndarray):
+    """Split `part` along the straight segment `seg` ((2, 2) mm); None unless exactly two
+    polygons result."""
+    import shapely
+    from shapely.ops import split
+
+    a, b = np.asarray(seg, dtype=float)
+    d = b - a
+    length = float(np.linalg.norm(d))
+    if length <= TOL.point_mm:
+        return None
+    ext = d / length * (0.02 * length + 1e-3)
+    cutter = shapely.LineString([a - ext, b + ext])
+    poly = part.polygon()
+    pieces = [g for g in split(poly, cutter).geoms if g.geom_type == "Polygon" and g.area > TOL.overlap_mm2]
+    if len(pieces) != 2:
+        return None
+    return pieces
+
+
+def _piece_part(part: Part, piece, others_segments: list[np.ndarray]) -> Part:
+    """The features of `part` that fall inside the shapely polygon `piece`."""
+    import shapely
+    shell = np.asarray(piece.exterior.coords)
+    holes = tuple(np.asarray(r.coords) for r in piece.interiors)
+    inner = piece.buffer(-1e-4)
+    score = []
+    for s in part.score:
+        clipped = inner.intersection(shapely.LineString(s))
+        for g in getattr(clipped, "geoms", [clipped]):
+            if g.geom_type == "LineString" and g.length > 1e-3:
+                score.append(np.asarray(g.coords))
+    labels = tuple(lb for lb in part.labels if piece.contains(shapely.Point(lb.x, lb.y)))
+    cands = [s for s in others_segments
+             if inner.contains(shapely.Point(*np.mean(np.asarray(s, float), axis=0)))]
+    meta = {k: v for k, v in part.meta.items() if k != "split_candidates"}
+    meta["split_candidates"] = cands
+    return Part(part.id, shell, holes, tuple(score), labels, meta)
+
+
+def split_to_fit(part: Part, width: float, height: float,
+                 rotations: Sequence[float] | None) -> list[Part]:
+    """`part` itself if it fits in width x height in an allowed rotation, else its pieces split
+    at quad edges (meta["split_candidates"]), nearest the middle first, recursively; pieces
+    named <id>a, <id>b, ... in order along the strip, with matching tick marks at each seam.
+    Raises NestingError naming the part when it cannot be made to fit."""
+    if fitting_rotation(part.outline, width, height, rotations) is not None:
+        return [part]
+    w, h = np.ptp(part.outline, axis=0)
+    rot_txt = "any rotation" if rotations is None else f"rotations {list(rotations)}"
+    if not part.meta.get("split_candidates"):
+        raise NestingError(f"part {part.id} ({w:.1f} x {h:.1f} mm) fits on no sheet with a printable "
+                           f"area of {width:.1f} x {height:.1f} mm in {rot_txt}, and it has no split "
+                           "candidates (quad edges)", part.id)
+    axis = _long_axis(part.outline)
+    todo = [part]
+    done: list[Part] = []
+    seams: list[np.ndarray] = []
+    for _ in range(10_000):
+        if not todo:
+            break
+        piece = todo.pop()
+        if fitting_rotation(piece.outline, width, height, rotations) is not None:
+            done.append(piece)
+            continue
+        cands = [np.asarray(s, float) for s in piece.meta.get("split_candidates", [])]
+        t = piece.outline @ axis
+        middle = 0.5 * (t.min() + t.max())
+        best = None
+        for k in np.argsort([abs(np.mean(c, axis=0) @ axis - middle) for c in cands]):
+            halves = _split_once(piece, cands[k])
+            if halves is not None:
+                best = (int(k), halves)
+                break
+        if best is None:
+            pw, ph = np.ptp(piece.outline, axis=0)
+            raise NestingError(f"part {part.id}: a piece of {pw:.1f} x {ph:.1f} mm still fits on no "
+                               f"sheet with a printable area of {width:.1f} x {height:.1f} mm in "
+                               f"{rot_txt}, and no quad edge left splits it", part.id)
+        k, halves = best
+        rest = [c for i, c in enumerate(cands) if i != k]
+        seams.append(cands[k])
+        todo.extend(_piece_part(piece, hv, rest) for hv in halves)
+    return _name_pieces(part, done, seams, axis)
+
+
+def _suffix(i: int) -> str:
+    letters = string.ascii_lowercase
+    return letters[i] if i < 26 else _suffix(i // 26 - 1) + letters[i % 26]
+
+
+def _name_pieces(part: Part, pieces: list[Part], seams: list[np.ndarray], axis: np.ndarray) -> list[Part]:
+    import shapely
+    order = sorted(pieces, key=lambda p: float(shapely.Polygon(p.outline).centroid.coords[0] @ axis))
+    polys = [shapely.Polygon(p.outline, p.holes) for p in order]
+    seam_order = sorted(range(len(seams)), key=lambda i: float(np.mean(seams[i], axis=0) @ axis))
+    marks: list[list[np.ndarray]] = [[] for _ in order]
+    for number, si in enumerate(seam_order, start=1):
+        seg = seams[si]
+        mid = np.mean(seg, axis=0)
+        for j, poly in enumerate(polys):
+            if poly.exterior.distance(shapely.Point(*mid)) < 1e-4:
+                marks[j].extend(_ticks(seg, number, poly))
+    base_label = next((lb for lb in part.labels if lb.text == part.id), None)
+    out = []
+    for i, (p, poly, mk) in enumerate(zip(order, polys, marks)):
+        new_id = f"{part.id}{_suffix(i)}"
+        labels = [Label(new_id, lb.x, lb.y, lb.height_mm, lb.angle_deg) if lb.text == part.id else lb
+                  for lb in p.labels]
+        labels = [lb if _label_fits(lb, poly) else _replace_label(lb, poly, axis) for lb in labels]
+        labels = [lb for lb in labels if lb is not None]
+        if not any(lb.text == new_id for lb in labels):
+            h = base_label.height_mm if base_label else 3.0
+            lb = _replace_label(Label(new_id, 0.0, 0.0, h, 0.0), poly, axis)
+            if lb is not None:
+                labels.append(lb)
+        meta = dict(p.meta)
+        meta["split_from"] = part.id
+        meta["marks"] = list(meta.get("marks", [])) + mk
+        meta.pop("split_candidates", None)
+        out.append(Part(new_id, p.outline, p.holes, p.score, tuple(labels), meta))
+    return out
+
+
+def _ticks(seg: np.ndarray, count: int, poly) -> list[np.ndarray]:
+    """`count` short marks perpendicular to the seam, inside `poly`, near the seam's middle."""
+    import shapely
+    a, b = seg
+    t = (b - a) / np.linalg.norm(b - a)
+    n = np.array([-t[1], t[0]])
+    mid = 0.5 * (a + b)
+    if not poly.contains(shapely.Point(*(mid + n * 0.5))):
+        n = -n
+    seam_len = float(np.linalg.norm(b - a))
+    pitch = min(_TICK_PITCH_MM, 0.6 * seam_len / max(count, 1))
+    length = min(_TICK_LEN_MM, 0.3 * seam_len)
+    out = []
+    for j in range(count):
+        c = mid + t * (j - (count - 1) / 2.0) * pitch
+        out.append(np.array([c + n * 0.5, c + n * (0.5 + length)]))
+    return out
+
+
+def _label_rect(lb: Label) -> np.ndarray:
+    w = _LABEL_ADVANCE * lb.height_mm * len(lb.text)
+    h = lb.height_mm * 1.4
+    box = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
+    return rotate_translate(box, lb.angle_deg, lb.x, lb.y)
+
+
+def _label_fits(lb: Label, poly) -> bool:
+    import shapely
+    return poly.buffer(-0.5).contains(shapely.Polygon(_label_rect(lb)))
+
+
+def _replace_label(lb: Label, poly, axis: np.ndarray) -> Label | None:
+    """`lb` moved to the piece's most inland point, along the strip, shrunk until it fits."""
+    import shapely
+    centre = shapely.polylabel(poly, tolerance=0.05)
+    angle = math.degrees(math.atan2(axis[1], axis[0]))
+    if angle > 90.0 or angle <= -90.0:
+        angle -= math.copysign(180.0, angle)
+    h = lb.height_mm
+    while h >= 0.8:
+        cand = Label(lb.text, float(centre.x), float(centre.y), h, angle)
+        if _label_fits(cand, poly):
+            return cand
+        h *= 0.8
+    return None
+
+
+# ------------------------------------------------------------------ packing with spyrrow
+
+@dataclass(frozen=True)
+class _Item:
+    key: str
+    part: Part
+    shape: list[tuple[float, float]]      # outline about its centroid
+    centre: np.ndarray
+    area: float
+    rotations: tuple[float, ...] | None
+
+
+def _item(key: str, part: Part, rotations: Sequence[float] | None) -> _Item:
+    centre = part.outline.mean(axis=0)
+    shape = [(float(x), float(y)) for x, y in part.outline - centre]
+    rot = None if rotations is None else tuple(float(r) for r in (rotations or [0.0]))
+    return _Item(key, part, shape, centre, float(abs(part.area)), rot)
+
+
+@dataclass
+class _Layout:
+    items: list[_Item]
+    poses: dict[str, tuple[float, float, float]]   # key -> (rotation, tx, ty) in spyrrow frame
+    width: float
+
+
+class _Solver:
+    def __init__(self, *, strip_height: float, gap: float, seed: int, deadline: float,
+                 max_evaluations: int | None, workers: int | None):
+        self.strip_height = strip_height
+        self.gap = gap
+        self.seed = seed
+        self.deadline = deadline
+        self.max_evaluations = max_evaluations
+        self.workers = workers
+        self.calls = 0
+
+    def left(self) -> float:
+        return self.deadline - time.perf_counter()
+
+    def solve(self, items: list[_Item], seconds: float) -> _Layout:
+        import spyrrow
+        self.calls += 1
+        sp_items = [spyrrow.Item(it.key, it.shape, demand=1,
+                                 allowed_orientations=None if it.rotations is None else list(it.rotations))
+                    for it in items]
+        inst = spyrrow.StripPackingInstance("sheet", strip_height=self.strip_height, items=sp_items)
+        kwargs = dict(total_computation_time=max(0, int(seconds)), seed=self.seed + self.calls,
+                      min_items_separation=self.gap if self.gap > 0 else None, num_workers=self.workers)
+        if self.max_evaluations is not None:
+            kwargs["max_evaluations"] = self.max_evaluations
+        sol = inst.solve(spyrrow.StripPackingConfig(**kwargs))
+        poses = {pi.id: (float(pi.rotation), float(pi.translation[0]), float(pi.translation[1]))
+                 for pi in sol.placed_items}
+        return _Layout(list(items), poses, float(sol.width))
+
+
+def _extent_x(it: _Item, pose: tuple[float, float, float]) -> float:
+    rot, tx, ty = pose
+    pts = rotate_translate(np.asarray(it.shape), rot, tx, ty)
+    return float(pts[:, 0].max())
+
+
+def _sub_layout(layout: _Layout, limit_x: float) -> _Layout:
+    keep = [it for it in layout.items if _extent_x(it, layout.poses[it.key]) <= limit_x + TOL.layout_mm]
+    return _Layout(keep, {it.key: layout.poses[it.key] for it in keep}, limit_x)
+
+
+def _pack(items: list[_Item], *, width: float, height: float, gap: float,
+          solver: _Solver) -> list[_Layout]:
+    """Sheets of the spyrrow frame (strip of height+2 gap, sheet length width+2 gap)."""
+    limit = width + gap          # right edge of the printable area in the spyrrow frame
+    sheet_area = width * height
+    remaining = sorted(items, key=lambda it: (-it.area, it.key))
+    layouts: list[_Layout] = []
+    while remaining:
+        total = sum(it.area for it in remaining)
+        est_sheets = max(1, math.ceil(total / (0.7 * sheet_area)))
+        share = max(solver.left(), 0.0) / est_sheets
+        pool, acc = [], 0.0
+        for it in remaining:
+            if pool and acc >= _POOL_SHEETS * sheet_area:
+                break
+            pool.append(it)
+            acc += it.area
+        strip = solver.solve(pool, 0.5 * share)
+        if strip.width <= limit + gap + TOL.layout_mm:
+            best = _Layout(pool, strip.poses, strip.width)
+        else:
+            best = _sub_layout(strip, limit)
+        if not best.items:
+            # the first part alone (it fits: split_to_fit checked)
+            one = solver.solve(pool[:1], 0)
+            best = one
+        placed = {it.key for it in best.items}
+        rest = [it for it in remaining if it.key not in placed]
+        best = _grow(best, rest, limit=limit, sheet_area=sheet_area, solver=solver,
+                     until=time.perf_counter() + 0.5 * share)
+        layouts.append(best)
+        placed = {it.key for it in best.items}
+        remaining = [it for it in remaining if it.key not in placed]
+    return _merge_last(layouts, limit=limit, sheet_area=sheet_area, solver=solver)
+
+
+def _fits_sheet(layout: _Layout, limit: float) -> bool:
+    return all(_extent_x(it, layout.poses[it.key]) <= limit + TOL.layout_mm for it in layout.items)
+
+
+def _grow(layout: _Layout, rest: list[_Item], *, limit: float, sheet_area: float,
+          solver: _Solver, until: float) -> _Layout:
+    """Try to add parts of `rest` to a sheet by re-packing it with them."""
+    if not rest:
+        return layout
+    used = sum(it.area for it in layout.items)
+    free = sheet_area - used
+    candidates = [it for it in rest if it.area <= free]
+    batch = max(1, len(candidates))
+    while candidates and time.perf_counter() < until and solver.left() > 0:
+        trial, acc = [], 0.0
+        for it in candidates:
+            if len(trial) >= batch:
+                break
+            if acc + it.area <= 0.9 * free:
+                trial.append(it)
+                acc += it.area
+        if not trial:
+            break
+        result = solver.solve(layout.items + trial, 0)
+        if _fits_sheet(result, limit):
+            layout = result
+            keys = {it.key for it in trial}
+            candidates = [it for it in candidates if it.key not in keys]
+            free -= acc
+            candidates = [it for it in candidates if it.area <= free]
+        elif batch == 1:
+            candidates = [it for it in candidates if it.key != trial[0].key]
+        else:
+            batch = max(1, batch // 2)
+    return layout
+
+
+def _merge_last(layouts: list[_Layout], *, limit: float, sheet_area: float,
+                solver: _Solver) -> list[_Layout]:
+    """Move the last sheet's parts onto an earlier sheet if they fit there (one sheet fewer)."""
+    while len(layouts) > 1 and solver.left() > 0:
+        last = layouts[-1]
+        need = sum(it.area for it in last.items)
+        order = sorted(range(len(layouts) - 1), key=lambda i: sum(it.area for it in layouts[i].items))
+        merged = False
+        for i in order:
+            if sum(it.area for it in layouts[i].items) + need > 0.95 * sheet_area or solver.left() <= 0:
+                continue
+            result = solver.solve(layouts[i].items + last.items, 0)
+            if _fits_sheet(result, limit):
+                layouts[i] = result
+                layouts.pop()
+                merged = True
+                break
+        if not merged:
+            break
+    return layouts
+
+
+# ------------------------------------------------------------------ public API
+
+def nest(parts: Sequence[Part], *, sheet_size: tuple[float, float], margin_mm: float,
+         gap_mm: float, allowed_rotations_deg: Sequence[float] | None, time_budget_s: float,
+         seed: int, strict: bool = False, clearance_mm: float = 0.0,
+         max_evaluations: int | None = None, num_workers: int | None = None) -> list[Sheet]:
+    """Place `parts` on sheets of `sheet_size` (width, height) mm, fewest sheets first.
+
+    margin_mm: kept free on every side of a sheet. gap_mm: between parts; at least
+    clearance_mm (the machine's kerf or blade clearance) + TOL.gap_margin_mm is used when
+    clearance_mm > 0. allowed_rotations_deg: angles a part may be turned by (the material's
+    grain), or None for any angle. time_budget_s: spyrrow's time in all (whole seconds per
+    call; the budget is shared between calls). seed: makes runs repeatable together with
+    max_evaluations (a machine-independent budget of spyrrow evaluations per call).
+    strict: extra self-checks (every part placed once, rotations allowed, exact gap).
+    Parts longer than every sheet are split (see `split_to_fit`). Returns the sheets in order.
+    """
+    t0 = time.perf_counter()
+    sw, sh = map(float, sheet_size)
+    width, height = sw - 2 * margin_mm, sh - 2 * margin_mm
+    if width <= 0 or height <= 0:
+        raise NestingError(f"sheet {sw:g} x {sh:g} mm has no printable area with a margin of {margin_mm:g} mm")
+    gap = max(gap_mm, clearance_mm + TOL.gap_margin_mm) if clearance_mm > 0 else float(gap_mm)
+    ids = [p.id for p in parts]
+    dupes = sorted({i for i in ids if ids.count(i) > 1})
+    if dupes:
+        raise NestingError(f"part ids must be unique; repeated: {', '.join(dupes)}", dupes[0])
+    pieces: list[Part] = []
+    for p in parts:
+        pieces.extend(split_to_fit(p, width, height, allowed_rotations_deg))
+    if not pieces:
+        return []
+    items = [_item(f"{k}", p, allowed_rotations_deg) for k, p in enumerate(pieces)]
+    solver = _Solver(strip_height=height + 2 * gap, gap=gap, seed=seed,
+                     deadline=t0 + time_budget_s, max_evaluations=max_evaluations, workers=num_workers)
+    layouts = _pack(items, width=width, height=height, gap=gap, solver=solver)
+    sheets = []
+    for index, lay in enumerate(layouts):
+        placed = []
+        for it in sorted(lay.items, key=lambda it: int(it.key)):
+            rot, tx, ty = lay.poses[it.key]
+            c = rotate_translate(it.centre[None, :], rot, 0.0, 0.0)[0]
+            placed.append(PlacedPart(it.part, index, tx - gap + margin_mm - c[0],
+                                     ty - gap + margin_mm - c[1], rot % 360.0))
+        sheets.append(Sheet(index, sw, sh, float(margin_mm), tuple(placed)))
+    validate_sheets(sheets, gap_mm=gap, strict=strict,
+                    allowed_rotations_deg=allowed_rotations_deg if strict else None,
+                    expected_parts=pieces if strict else None)
+    return sheets
+
+
+def validate_sheets(sheets: Sequence[Sheet], *, gap_mm: float = 0.0, strict: bool = False,
+                    allowed_rotations_deg: Sequence[float] | None = None,
+                    expected_parts: Sequence[Part] | None = None) -> None:
+    """Check layouts with shapely; raise NestingError on the first problem found.
+
+    Always: every part inside its sheet's printable area, no two parts overlapping.
+    strict: also the gap between every two parts, rotations within the allowed ones and every
+    expected part placed exactly once."""
+    import shapely
+    from shapely.strtree import STRtree
+
+    tol = TOL.layout_mm
+    for sheet in sheets:
+        x0, y0, x1, y1 = sheet.printable
+        area = shapely.box(x0 - tol, y0 - tol, x1 + tol, y1 + tol)
+        polys = [shapely.Polygon(pp.placed().outline) for pp in sheet.placed]
+        for pp, poly in zip(sheet.placed, polys):
+            if not poly.is_valid:
+                raise NestingError(f"sheet {sheet.index + 1}: part {pp.part.id} has an invalid outline "
+                                   f"({shapely.is_valid_reason(poly)})", pp.part.id)
+            if not area.contains(poly):
+                raise NestingError(f"sheet {sheet.index + 1}: part {pp.part.id} lies outside the "
+                                   f"printable area", pp.part.id)
+        tree = STRtree(polys)
+        reach = max(gap_mm - tol, 0.0) if strict else 0.0
+        a_idx, b_idx = tree.query(polys, predicate="dwithin", distance=reach) if reach > 0 \
+            else tree.query(polys, predicate="intersects")
+        for i, j in zip(a_idx, b_idx):
+            if i >= j:
+                continue
+            pi, pj = sheet.placed[i].part.id, sheet.placed[j].part.id
+            inter = polys[i].intersection(polys[j]).area
+            if inter > TOL.overlap_mm2:
+                raise NestingError(f"sheet {sheet.index + 1}: parts {pi} and {pj} overlap "
+                                   f"({inter:.4g} mm^2)", pi)
+            if strict:
+                d = polys[i].distance(polys[j])
+                if d < gap_mm - tol:
+                    raise NestingError(f"sheet {sheet.index + 1}: parts {pi} and {pj} are {d:.4f} mm "
+                                       f"apart, less than the gap {gap_mm:g} mm", pi)
+        if strict and allowed_rotations_deg is not None:
+            allowed = np.asarray(list(allowed_rotations_deg) or [0.0]) % 360.0
+            for pp in sheet.placed:
+                diff = np.abs((pp.rotation_deg - allowed + 180.0) % 360.0 - 180.0)
+                if diff.min() > 1e-3:
+                    raise NestingError(f"sheet {sheet.index + 1}: part {pp.part.id} turned by "
+                                       f"{pp.rotation_deg:.3f} deg, not one of {list(allowed_rotations_deg)}",
+                                       pp.part.id)
+    if strict and expected_parts is not None:
+        placed = [pp.part.id for s in sheets for pp in s.placed]
+        want = sorted(p.id for p in expected_parts)
+        if sorted(placed) != want:
+            missing = sorted(set(want) - set(placed))
+            extra = sorted({i for i in placed if placed.count(i) > 1})
+            raise NestingError(f"parts placed do not match the parts given (missing {missing}, "
+                               f"repeated {extra})", (missing or extra or [None])[0])
+
+
+def layout_summary(sheets: Sequence[Sheet]) -> dict:
+    """{"sheets": n, "utilisation": overall, "per_sheet": [...]} for report.json."""
+    total = sum(s.part_area for s in sheets)
+    area = sum(s.width * s.height for s in sheets)
+    return {"sheets": len(sheets), "utilisation": total / area if area else 0.0,
+            "per_sheet": [{"index": s.index + 1, "parts": len(s.placed), "utilisation": s.utilisation}
+                          for s in sheets]}
+
+
+# ------------------------------------------------------------------ synthetic parts
+
+def synthetic_strip(part_id: str, *, quads: int = 8, length: float = 240.0, width: float = 24.0,
+                    curvature: float = 1 / 300.0, wave: float = 0.0, taper: float = 0.15,
+                    samples_per_quad: int = 4, score: bool = True, label_height: float = 4.0,
+                    seed: int = 0) -> Part:
+    """A strip shaped like the strips stage makes them, for tests and benchmarks until it exists:
+    a chain of `quads` slightly curved quads along a centre line of curvature `curvature`
+    (1/mm, plus `wave` * sin), half-width varying by `taper`. Quad edges are score lines (if
+    `score`) and split candidates; a label with the id sits on the middle quad. mm."""
+    rng = np.random.default_rng(seed)
+    n = quads * samples_per_quad
+    s = np.linspace(0.0, length, n + 1)
+    phase = rng.uniform(0, 2 * np.pi)
+    kappa = curvature + wave * np.sin(2 * np.pi * s / length + phase)
+    theta = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(s))])
+    ds = np.diff(s)
+    x = np.concatenate([[0.0], np.cumsum(np.cos(0.5 * (theta[1:] + theta[:-1])) * ds)])
+    y = np.concatenate([[0.0], np.cumsum(np.sin(0.5 * (theta[1:] + theta[:-1])) * ds)])
+    centre = np.column_stack([x, y])
+    normal = np.column_stack([-np.sin(theta), np.cos(theta)])
+    half = 0.5 * width * (1.0 + taper * np.cos(np.pi * s / length + rng.uniform(0, np.pi)))
+    left = centre + normal * half[:, None]
+    right = centre - normal * half[:, None]
+    outline = np.vstack([right, left[::-1]])
+    edges = [np.array([right[k], left[k]]) for k in range(samples_per_quad, n, samples_per_quad)]
+    score_lines = []
+    if score:
+        for e in edges:
+            d = (e[1] - e[0]) / np.linalg.norm(e[1] - e[0])
+            score_lines.append(np.array([e[0] + d, e[1] - d]))
+    mid = (quads // 2) * samples_per_quad + samples_per_quad // 2
+    angle = math.degrees(theta[mid])
+    h = min(label_height, 0.35 * float(2 * half[mid]))
+    label = Label(part_id, float(centre[mid, 0]), float(centre[mid, 1]), h, angle)
+    return Part(part_id, outline, (), tuple(score_lines), (label,), {"split_candidates": edges})
+
+
+def synthetic_rectangle(part_id: str, w: float, h: float, *, hole_radius: float = 0.0,
+                        label_height: float = 3.0) -> Part:
+    """A w x h mm rectangle with its lower-left corner at the origin, optional round hole."""
+    outline = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=float)
+    holes = ()
+    if hole_radius > 0:
+        t = np.linspace(0, 2 * np.pi, 33)[:-1]
+        holes = (np.column_stack([w / 2 + hole_radius * np.cos(t), h / 4 + hole_radius * np.sin(t)]),)
+    lh = min(label_height, 0.3 * min(w, h))
+    labels = (Label(part_id, w / 2, 0.7 * h, lh, 0.0),)
+    return Part(part_id, outline, holes, (), labels, {})
+
+
+def synthetic_parts(count: int, *, seed: int = 0, rectangles: int = 0, length: float = 240.0,
+                    width: float = 24.0) -> list[Part]:
+    """`count` curved strips of varying length, curvature and width, plus some rectangles."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for i in range(count):
+        parts.append(synthetic_strip(
+            f"S{i + 1}", quads=int(rng.integers(5, 10)), length=float(length * rng.uniform(0.6, 1.1)),
+            width=float(width * rng.uniform(0.8, 1.2)), curvature=float(rng.uniform(-1, 1) / 250.0),
+            wave=float(rng.uniform(0, 1) / 600.0), seed=int(rng.integers(1 << 30))))
+    for j in range(rectangles):
+        w, h = rng.uniform(20, 70, size=2)
+        parts.append(synthetic_rectangle(f"R{j + 1}", float(w), float(h),
+                                         hole_radius=float(min(w, h) / 8) if j % 2 else 0.0))
+    return parts
