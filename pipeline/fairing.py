@@ -12,16 +12,20 @@ We minimise
     E(P) = (1 / N) sum_k |R(u_k, v_k) - Q_k|^2  +  (lambda_f / N_ref) F_s,
     F_s  = integral over [0, 1]^2 of |R_uu|^2 + 2 |R_uv|^2 + |R_vv|^2 du dv   (thin plate),
 
-with N = n_u n_v points and N_ref = 3600 (the reference 60 x 60 grid). For a 60 x 60 grid this
-is exactly eq. 1 divided by N, so the paper's lambda_f values keep their meaning; for other
-grids the data term is a mean, so the same lambda_f gives (nearly) the same surface at any
-grid density. Both terms are lengths squared (mm^2) with unit-square parameters, so lambda_f
-is dimensionless: scaling the model scales the solution and leaves the smoothing unchanged.
+with N = n_u n_v points and N_ref = 3600 (the reference 60 x 60 grid). For a 60 x 60 grid
+this is exactly eq. 1 (divided by N, with F_s over the unit square), so the paper's lambda_f
+values keep their meaning; for other grids the data term is a mean, so the same lambda_f
+gives (nearly) the same surface at any grid density. Both terms are lengths squared (mm^2)
+with unit-square parameters, so lambda_f is dimensionless: scaling the model scales the
+solution and leaves the smoothing unchanged.
+
 As a filter, a wave of wavenumber w (rad per unit parameter) is damped by
 1 / (1 + lambda_f w^4 / N_ref): half-damped at a wavelength of about 0.2 (lambda_f = 0.004),
-0.26 (0.01) and 0.38 (0.05) of the patch, while the overall shape (wavelengths of the whole
-patch) is kept to within a few 1e-4 of its size. That is the paper's "moderate smoothing"
-range (Table 2: 0.004 - 0.05).
+0.26 (0.01) and 0.38 (0.05) of the patch, while at lambda_f = 0.01 a wave as long as the
+patch loses under 0.5 % of its amplitude. That is the paper's "moderate smoothing" range
+(Table 2: 0.004 - 0.05): on our hood model (configs/surfaces/hood.json) lambda_f = 0.01
+moves the clean surface by E_D ave 0.007 %, max 0.11 % (at the boundary), against
+Table 2's 0.024 % and 0.13 %.
 
 F_s is computed exactly: the 1-D Gram matrices int N_a^(k) N_b^(k) of the B-spline basis
 come from Gauss-Legendre quadrature with p + 1 nodes per knot span (exact for these

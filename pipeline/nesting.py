@@ -6,11 +6,13 @@ degrees, counter-clockwise (see `pipeline.toolpath`). Parts must lie inside the 
 
 The engine is spyrrow (sparrow on jagua-rs), a strip packer for irregular, concave shapes with
 a minimum separation, allowed orientations, a time budget and a seed. It packs a strip of fixed
-height and minimises its length; sheets are filled one after another from it:
-  1. a pool of the largest remaining parts (about 1.3 sheets of area) is packed in a strip as
-     high as the printable area; the parts that end inside the sheet's length form the sheet;
-  2. more parts are tried on that sheet (re-packing it with them) while time is left;
-  3. at the end the last sheet's parts are tried on the emptiest earlier sheets.
+height and minimises its length; sheets are made from that strip:
+  1. all parts are packed in one strip as high as the printable area (40% of the budget);
+  2. the strip is cut into sheet-long windows, each holding the parts wholly inside it
+     (always a valid layout);
+  3. while time is left, one sheet fewer is tried: the strip's parts in equal-area slices
+     along it, each slice packed on its own sheet, overflow carried to the next slice;
+  4. the last sheet's parts are tried on the emptiest earlier sheet.
 spyrrow keeps the separation from the strip's edges too, so the strip is the printable area
 grown by the gap on each side. spyrrow ignores holes: no part is nested inside another.
 Every layout is checked with shapely (`validate_sheets`): containment, no overlap, the gap.
@@ -39,7 +41,6 @@ from .toolpath import TOL, Label, Part, PlacedPart, Sheet, rotate_translate
 _LABEL_ADVANCE = 0.95
 _TICK_LEN_MM = 3.0
 _TICK_PITCH_MM = 1.5
-_POOL_SHEETS = 1.3           # a sheet's pool holds this many sheets' worth of part area
 
 
 class NestingError(GeometryError):
@@ -192,11 +193,14 @@ def _name_pieces(part: Part, pieces: list[Part], seams: list[np.ndarray], axis: 
         new_id = f"{part.id}{_suffix(i)}"
         labels = [Label(new_id, lb.x, lb.y, lb.height_mm, lb.angle_deg) if lb.text == part.id else lb
                   for lb in p.labels]
-        labels = [lb if _label_fits(lb, poly) else _replace_label(lb, poly, axis) for lb in labels]
+        lines = [shapely.LineString(s) for s in list(p.score) + mk]
+        avoid = shapely.MultiLineString(lines) if lines else None
+        labels = [lb if _label_fits(lb, poly) else _replace_label(lb, poly, axis, avoid)
+                  for lb in labels]
         labels = [lb for lb in labels if lb is not None]
         if not any(lb.text == new_id for lb in labels):
             h = base_label.height_mm if base_label else 3.0
-            lb = _replace_label(Label(new_id, 0.0, 0.0, h, 0.0), poly, axis)
+            lb = _replace_label(Label(new_id, 0.0, 0.0, h, 0.0), poly, axis, avoid)
             if lb is not None:
                 labels.append(lb)
         meta = dict(p.meta)
@@ -233,23 +237,51 @@ def _label_rect(lb: Label) -> np.ndarray:
     return rotate_translate(box, lb.angle_deg, lb.x, lb.y)
 
 
-def _label_fits(lb: Label, poly) -> bool:
+def _label_fits(lb: Label, poly, avoid=None) -> bool:
     import shapely
-    return poly.buffer(-0.5).contains(shapely.Polygon(_label_rect(lb)))
+    rect = shapely.Polygon(_label_rect(lb))
+    if not poly.buffer(-0.5).contains(rect):
+        return False
+    return avoid is None or not rect.intersects(avoid)
 
 
-def _replace_label(lb: Label, poly, axis: np.ndarray) -> Label | None:
-    """`lb` moved to the piece's most inland point, along the strip, shrunk until it fits."""
+def _label_spots(poly, axis: np.ndarray) -> list[np.ndarray]:
+    """Candidate label centres: the middles of cross-sections of the piece, from its middle
+    outwards, then its centroid and its pole of inaccessibility."""
     import shapely
-    centre = shapely.polylabel(poly, tolerance=0.05)
+    from shapely.ops import polylabel
+    pts = np.asarray(poly.exterior.coords)
+    t = pts @ axis
+    normal = np.array([-axis[1], axis[0]])
+    u = pts @ normal
+    spots = []
+    for f in (0.5, 0.42, 0.58, 0.34, 0.66, 0.26, 0.74, 0.18, 0.82):
+        tt = t.min() + f * (t.max() - t.min())
+        a = axis * tt + normal * (u.min() - 1.0)
+        b = axis * tt + normal * (u.max() + 1.0)
+        cut = poly.intersection(shapely.LineString([a, b]))
+        for g in getattr(cut, "geoms", [cut]):
+            if g.geom_type == "LineString" and g.length > 0:
+                spots.append(np.asarray(g.interpolate(0.5, normalized=True).coords[0]))
+    spots.append(np.asarray(poly.centroid.coords[0]))
+    spots.append(np.asarray(polylabel(poly, tolerance=0.05).coords[0]))
+    return spots
+
+
+def _replace_label(lb: Label, poly, axis: np.ndarray, avoid=None) -> Label | None:
+    """`lb` moved to a spot of the piece where it fits clear of `avoid` (score lines and
+    marks), along the piece's long axis, shrunk down to 0.8 mm if it must; None if nowhere."""
+    axis = _long_axis(np.asarray(poly.exterior.coords)[:-1])
     angle = math.degrees(math.atan2(axis[1], axis[0]))
     if angle > 90.0 or angle <= -90.0:
         angle -= math.copysign(180.0, angle)
+    spots = _label_spots(poly, axis)
     h = lb.height_mm
     while h >= 0.8:
-        cand = Label(lb.text, float(centre.x), float(centre.y), h, angle)
-        if _label_fits(cand, poly):
-            return cand
+        for c in spots:
+            cand = Label(lb.text, float(c[0]), float(c[1]), h, angle)
+            if _label_fits(cand, poly, avoid):
+                return cand
         h *= 0.8
     return None
 
@@ -322,77 +354,93 @@ def _sub_layout(layout: _Layout, limit_x: float) -> _Layout:
     return _Layout(keep, {it.key: layout.poses[it.key] for it in keep}, limit_x)
 
 
+def _extent(it: _Item, pose: tuple[float, float, float]) -> tuple[float, float]:
+    rot, tx, ty = pose
+    xs = rotate_translate(np.asarray(it.shape), rot, tx, ty)[:, 0]
+    return float(xs.min()), float(xs.max())
+
+
+def _windows(strip: _Layout, *, limit: float, gap: float) -> list[_Layout]:
+    """Cut a strip layout into sheets without moving a part relative to its neighbours: each
+    sheet is the window [a, a + limit] that starts a gap before the leftmost part not yet
+    taken and holds the parts lying wholly inside it."""
+    ext = {it.key: _extent(it, strip.poses[it.key]) for it in strip.items}
+    left = sorted(strip.items, key=lambda it: ext[it.key][0])
+    out = []
+    while left:
+        a = ext[left[0].key][0] - gap
+        inside = [it for it in left if ext[it.key][1] <= a + limit + TOL.layout_mm]
+        if not inside:           # cannot happen: the leftmost part fits a sheet on its own
+            inside = left[:1]
+        keys = {it.key for it in inside}
+        poses = {k: (r, tx - a, ty) for k, (r, tx, ty) in strip.poses.items() if k in keys}
+        out.append(_Layout(inside, poses, limit + gap))
+        left = [it for it in left if it.key not in keys]
+    return out
+
+
+def _partition(strip: _Layout, groups: int, *, limit: float, solver: _Solver,
+               seconds: float) -> list[_Layout] | None:
+    """Re-pack the strip's parts as `groups` sheets: consecutive slices of equal part area
+    along the strip, each packed on its own; parts that do not fit go on to the next slice.
+    None when the last slice overflows."""
+    order = sorted(strip.items, key=lambda it: float(np.mean(_extent(it, strip.poses[it.key]))))
+    areas = np.array([it.area for it in order])
+    mid = (np.cumsum(areas) - 0.5 * areas) / areas.sum()
+    slices = [[it for it, m in zip(order, mid) if k / groups <= m < (k + 1) / groups]
+              for k in range(groups)]
+    out: list[_Layout] = []
+    carry: list[_Item] = []
+    for k, sl in enumerate(slices):
+        batch = carry + sl
+        if not batch:
+            continue
+        if solver.left() <= 0:
+            return None
+        lay = solver.solve(batch, seconds)
+        if lay.width > limit + TOL.layout_mm + solver.gap:
+            if k == groups - 1:
+                return None
+            kept = _sub_layout(lay, limit)
+            keys = {it.key for it in kept.items}
+            carry = [it for it in batch if it.key not in keys]
+            lay = kept
+        else:
+            carry = []
+        out.append(lay)
+    return out if not carry else None
+
+
 def _pack(items: list[_Item], *, width: float, height: float, gap: float,
           solver: _Solver) -> list[_Layout]:
-    """Sheets of the spyrrow frame (strip of height+2 gap, sheet length width+2 gap)."""
+    """Sheets in the spyrrow frame: strip of height + 2 gap; a sheet is width + 2 gap long."""
     limit = width + gap          # right edge of the printable area in the spyrrow frame
     sheet_area = width * height
-    remaining = sorted(items, key=lambda it: (-it.area, it.key))
-    layouts: list[_Layout] = []
-    while remaining:
-        total = sum(it.area for it in remaining)
-        est_sheets = max(1, math.ceil(total / (0.7 * sheet_area)))
-        share = max(solver.left(), 0.0) / est_sheets
-        pool, acc = [], 0.0
-        for it in remaining:
-            if pool and acc >= _POOL_SHEETS * sheet_area:
-                break
-            pool.append(it)
-            acc += it.area
-        strip = solver.solve(pool, 0.5 * share)
-        if strip.width <= limit + gap + TOL.layout_mm:
-            best = _Layout(pool, strip.poses, strip.width)
-        else:
-            best = _sub_layout(strip, limit)
-        if not best.items:
-            # the first part alone (it fits: split_to_fit checked)
-            one = solver.solve(pool[:1], 0)
-            best = one
-        placed = {it.key for it in best.items}
-        rest = [it for it in remaining if it.key not in placed]
-        best = _grow(best, rest, limit=limit, sheet_area=sheet_area, solver=solver,
-                     until=time.perf_counter() + 0.5 * share)
-        layouts.append(best)
-        placed = {it.key for it in best.items}
-        remaining = [it for it in remaining if it.key not in placed]
+    budget = max(solver.left(), 0.0)
+    strip = solver.solve(items, _whole_seconds(0.4 * budget))
+    if strip.width <= limit + gap + TOL.layout_mm:
+        return [strip]
+    layouts = _windows(strip, limit=limit, gap=gap)
+    lower = max(math.ceil(sum(it.area for it in items) / sheet_area),
+                math.ceil(strip.width / (limit + gap)) - 1, 1)
+    groups = len(layouts) - 1
+    while groups >= lower and solver.left() > 1.0:
+        seconds = _whole_seconds(0.8 * solver.left() / groups)
+        fewer = _partition(strip, groups, limit=limit, solver=solver, seconds=seconds)
+        if fewer is None:
+            break
+        layouts = fewer
+        groups -= 1
     return _merge_last(layouts, limit=limit, sheet_area=sheet_area, solver=solver)
+
+
+def _whole_seconds(seconds: float) -> int:
+    """spyrrow takes whole seconds; 0 still builds a (poorer) layout quickly."""
+    return max(0, int(seconds))
 
 
 def _fits_sheet(layout: _Layout, limit: float) -> bool:
     return all(_extent_x(it, layout.poses[it.key]) <= limit + TOL.layout_mm for it in layout.items)
-
-
-def _grow(layout: _Layout, rest: list[_Item], *, limit: float, sheet_area: float,
-          solver: _Solver, until: float) -> _Layout:
-    """Try to add parts of `rest` to a sheet by re-packing it with them."""
-    if not rest:
-        return layout
-    used = sum(it.area for it in layout.items)
-    free = sheet_area - used
-    candidates = [it for it in rest if it.area <= free]
-    batch = max(1, len(candidates))
-    while candidates and time.perf_counter() < until and solver.left() > 0:
-        trial, acc = [], 0.0
-        for it in candidates:
-            if len(trial) >= batch:
-                break
-            if acc + it.area <= 0.9 * free:
-                trial.append(it)
-                acc += it.area
-        if not trial:
-            break
-        result = solver.solve(layout.items + trial, 0)
-        if _fits_sheet(result, limit):
-            layout = result
-            keys = {it.key for it in trial}
-            candidates = [it for it in candidates if it.key not in keys]
-            free -= acc
-            candidates = [it for it in candidates if it.area <= free]
-        elif batch == 1:
-            candidates = [it for it in candidates if it.key != trial[0].key]
-        else:
-            batch = max(1, batch // 2)
-    return layout
 
 
 def _merge_last(layouts: list[_Layout], *, limit: float, sheet_area: float,
@@ -406,7 +454,8 @@ def _merge_last(layouts: list[_Layout], *, limit: float, sheet_area: float,
         for i in order:
             if sum(it.area for it in layouts[i].items) + need > 0.95 * sheet_area or solver.left() <= 0:
                 continue
-            result = solver.solve(layouts[i].items + last.items, 0)
+            result = solver.solve(layouts[i].items + last.items,
+                                  _whole_seconds(min(1.0, solver.left())))
             if _fits_sheet(result, limit):
                 layouts[i] = result
                 layouts.pop()

@@ -53,10 +53,10 @@ def input_points(cfg: JobConfig, surface: Surface | None) -> np.ndarray:
     return sample_grid(surface, cfg.fairing.samples)
 
 
-def fair_surface(points: np.ndarray, fairing: FairingConfig):
+def fair_surface(points: np.ndarray, fairing: FairingConfig, name: str):
     from .fairing import fair
     return fair(points, lambda_f=fairing.lambda_f or 0.0,
-                control_points=fairing.control_points, degree=fairing.degree)
+                control_points=fairing.control_points, degree=fairing.degree, name=name)
 
 
 def surface_stage(cfg: JobConfig) -> SurfaceResult:
@@ -68,7 +68,8 @@ def surface_stage(cfg: JobConfig) -> SurfaceResult:
             from .errors import ConfigError
             raise ConfigError(f"fairing: a closed surface ({cfg.surface.kind}) cannot be faired "
                               "into an open B-spline patch; remove fairing.lambda_f")
-        faired = fair_surface(input_points(cfg, surface), cfg.fairing)
+        name = surface.name if surface is not None else cfg.surface.file.stem
+        faired = fair_surface(input_points(cfg, surface), cfg.fairing, name=name)
         surface = faired.surface
     return SurfaceResult(surface=surface, fairing=faired, area_mm2=surface.area(),
                          bbox_diag_mm=surface.bbox_diagonal())

@@ -460,6 +460,7 @@ def _improve(paths, order, entry, start, group, is_outline, t_end):
     best_cost = _tour_cost(*_endpoints(paths, order, entry), start)
     for _round in range(8):
         order, entry = _two_opt(paths, order, entry, start, group, is_outline, t_end)
+        order, entry = _or_opt(paths, order, entry, start, group, is_outline, t_end)
         entry = _reenter(paths, order, entry, start)
         cost = _tour_cost(*_endpoints(paths, order, entry), start)
         if cost >= best_cost - 1e-9 or time.perf_counter() > t_end:
@@ -507,6 +508,94 @@ def _two_opt(paths, order, entry, start, group, is_outline, t_end):
             if time.perf_counter() > t_end:
                 break
     return order, entry
+
+
+def _or_opt(paths, order, entry, start, group, is_outline, t_end, max_block: int = 3):
+    """Move blocks of 1..max_block consecutive paths elsewhere (optionally reversed) where
+    that shortens travel and keeps every inner feature before its part's outline."""
+    n = len(order)
+    if n < 3:
+        return order, entry
+    closed_of = np.array([p.closed for p in paths])
+    E, X = _endpoints(paths, order, entry)
+    improved = True
+    while improved and time.perf_counter() < t_end:
+        improved = False
+        for L in range(1, max_block + 1):
+            i = 0
+            while i + L <= n:
+                if time.perf_counter() > t_end:
+                    return order, entry
+                blk = slice(i, i + L)
+                prev = start if i == 0 else X[i - 1]
+                has_next = i + L < n
+                gain = np.linalg.norm(prev - E[i])
+                if has_next:
+                    gain += np.linalg.norm(X[i + L - 1] - E[i + L]) - np.linalg.norm(prev - E[i + L])
+                rest = np.concatenate([np.arange(0, i), np.arange(i + L, n)])
+                m = len(rest)
+                # gaps q = 0..m: between exit A[q] and entry B[q] of the sequence without the block
+                A = np.vstack([start[None, :], X[rest]])
+                B = np.vstack([E[rest], np.full((1, 2), np.nan)])
+                has_b = np.arange(m + 1) < m
+                ab = np.where(has_b, np.linalg.norm(A - np.nan_to_num(B), axis=1), 0.0)
+                bE = np.where(has_b, np.linalg.norm(X[i + L - 1] - np.nan_to_num(B), axis=1), 0.0)
+                fwd = np.linalg.norm(A - E[i], axis=1) + bE - ab
+                bR = np.where(has_b, np.linalg.norm(E[i] - np.nan_to_num(B), axis=1), 0.0)
+                rev = np.linalg.norm(A - X[i + L - 1], axis=1) + bR - ab
+                qlo, qhi, can_rev = _insert_window(order, i, L, group, is_outline, m)
+                q = np.arange(m + 1)
+                ok = (q >= qlo) & (q <= qhi) & (q != i)
+                fwd = np.where(ok, fwd, np.inf)
+                rev = np.where(ok & can_rev, rev, np.inf)
+                kf, kr = int(np.argmin(fwd)), int(np.argmin(rev))
+                best, q_best, reverse = (fwd[kf], kf, False) if fwd[kf] <= rev[kr] else (rev[kr], kr, True)
+                if best - gain < -1e-9:
+                    block_o = order[blk].copy()
+                    block_e = entry[blk].copy()
+                    bE, bX = E[blk].copy(), X[blk].copy()
+                    if reverse:
+                        block_o = block_o[::-1]
+                        block_e = block_e[::-1]
+                        flip = ~closed_of[block_o]
+                        block_e[flip] = 1 - block_e[flip]
+                        bE, bX = bX[::-1], bE[::-1]
+                    ro, re_, rE, rX = order[rest], entry[rest], E[rest], X[rest]
+                    order = np.concatenate([ro[:q_best], block_o, ro[q_best:]])
+                    entry = np.concatenate([re_[:q_best], block_e, re_[q_best:]])
+                    E = np.concatenate([rE[:q_best], bE, rE[q_best:]])
+                    X = np.concatenate([rX[:q_best], bX, rX[q_best:]])
+                    improved = True
+                else:
+                    i += 1
+    return order, entry
+
+
+def _insert_window(order, i, L, group, is_outline, m):
+    """Gaps q (in the sequence without block [i, i+L)) where the block may go, and whether it
+    may go reversed, under the rule: a part's inner features before its outline."""
+    g = group[order]
+    o = is_outline[order]
+    blk_g, blk_o = g[i:i + L], o[i:i + L]
+    pos_r = np.concatenate([np.arange(0, i), np.full(L, -1), np.arange(i, m)])
+    qlo, qhi = 0, m
+    can_rev = True
+    for gg in set(blk_g[blk_g >= 0].tolist()):
+        feats_in = bool(np.any((blk_g == gg) & ~blk_o))
+        outline_in = bool(np.any((blk_g == gg) & blk_o))
+        if feats_in and outline_in:
+            can_rev = False
+        where = np.flatnonzero(g == gg)
+        outside = where[(where < i) | (where >= i + L)]
+        if feats_in and not outline_in:
+            op = [k for k in outside if o[k]]
+            if op:
+                qhi = min(qhi, int(pos_r[op[0]]))
+        if outline_in:
+            fp = [k for k in outside if not o[k]]
+            if fp:
+                qlo = max(qlo, int(pos_r[max(fp)]) + 1)
+    return qlo, qhi, can_rev
 
 
 def _reenter(paths, order, entry, start):

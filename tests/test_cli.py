@@ -61,3 +61,26 @@ def test_failed_run_keeps_previous_output_and_marks_partial(tmp_path):
     assert "fairing" in result.stderr
     assert (out / "report.json").read_text() == before
     assert (Path(f"{out}.failed") / "error.txt").exists()
+
+
+def test_grid_input_is_faired_and_reported(tmp_path):
+    import numpy as np
+    x, y = np.meshgrid(np.linspace(-50, 50, 30), np.linspace(-40, 40, 25))
+    grid = np.stack([x, y, 0.004 * x**2 + 0.006 * y**2], axis=-1)
+    np.save(tmp_path / "dome.npy", grid)
+    cfg = tmp_path / "dome.yaml"
+    cfg.write_text("surface: {kind: grid, file: dome.npy}\nfairing: {lambda_f: 0.001, control_points: [10, 10]}\n"
+                   "output: {plots: false}\n")
+    result = fabricate(cfg, "--out", tmp_path / "run")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["fairing"]["lambda_f"] == 0.001
+    assert 0 < report["fairing"]["e_d_max_pct"] < 0.5
+    assert report["surface"]["name"] == "dome"
+
+
+def test_config_command_prints_defaults():
+    result = subprocess.run([sys.executable, "-m", "pipeline.cli", "config", "ellipsoid.yaml"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "rows:" in result.stdout and "max_iterations:" in result.stdout

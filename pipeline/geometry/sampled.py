@@ -152,8 +152,12 @@ def mesh_to_grid(path: str | Path, samples: tuple[int, int] = (60, 60), scale: f
     if n_u < 2 or n_v < 2:
         raise InputFileError(f"{shown}: samples must be at least 2 x 2, got {list(samples)}")
     vertices, faces = _read_mesh(path, shown)
+    faces = _orient_faces(shown, faces)
     boundary = _boundary_loop(shown, vertices, faces)
-    corners = _corner_indices(vertices[boundary])
+    try:
+        corners = _corner_indices(vertices[boundary])
+    except GeometryError as exc:
+        raise InputFileError(f"{shown}: {exc}") from None
     uv_boundary = _square_boundary(vertices[boundary], corners)
     uv = _mean_value_map(vertices, faces, boundary, uv_boundary)
     grid = _resample(vertices, faces, uv, n_u, n_v, shown)
@@ -183,15 +187,59 @@ def _read_mesh(path: Path, shown: str) -> tuple[np.ndarray, np.ndarray]:
     return vertices[used], remap[faces]
 
 
-def _boundary_loop(shown: str, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Vertex indices of the single boundary loop, in the faces' winding order."""
+def _edges(faces: np.ndarray):
+    """Directed edges (3f, 2) (face k's edges at rows k, f + k, 2f + k), the unique undirected
+    edges, the index of each directed edge's undirected edge, and how many faces share each."""
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    undirected = np.sort(directed, axis=1)
-    keys, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    keys, inverse, counts = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True,
+                                      return_counts=True)
+    return directed, keys, inverse.ravel(), counts
+
+
+def _orient_faces(shown: str, faces: np.ndarray) -> np.ndarray:
+    """Faces with a consistent winding (each inner edge traversed once each way), flipping as
+    few as possible; some files mix windings. Raises InputFileError for a non-manifold or
+    non-orientable mesh."""
+    n_faces = len(faces)
+    directed, keys, inverse, counts = _edges(faces)
     if counts.max() > 2:
         raise InputFileError(f"{shown}: not a manifold surface: {int((counts > 2).sum())} edges are "
                              f"shared by more than two triangles")
+    face_of = np.tile(np.arange(n_faces), 3)
+    order = np.argsort(inverse, kind="stable")
+    shared = counts[inverse[order]] == 2
+    pairs = order[shared].reshape(-1, 2)  # the two directed copies of every inner edge
+    fa, fb = face_of[pairs[:, 0]], face_of[pairs[:, 1]]
+    same = np.all(directed[pairs[:, 0]] == directed[pairs[:, 1]], axis=1)  # needs a relative flip
+    if not same.any():
+        return faces
+    graph = sp.coo_matrix((np.ones(len(fa)), (fa, fb)), shape=(n_faces, n_faces)).tocsr()
+    key = np.concatenate([fa * n_faces + fb, fb * n_faces + fa])
+    parity_of = dict(zip(key.tolist(), np.concatenate([same, same]).tolist()))
+    flip = np.zeros(n_faces, bool)
+    seen = np.zeros(n_faces, bool)
+    for root in range(n_faces):
+        if seen[root]:
+            continue
+        visit, pred = csgraph.breadth_first_order(graph, root, directed=False, return_predecessors=True)
+        seen[visit] = True
+        for face in visit[1:].tolist():
+            parent = int(pred[face])
+            flip[face] = flip[parent] ^ parity_of[parent * n_faces + face]
+    if np.any(flip[fa] ^ flip[fb] != same):
+        raise InputFileError(f"{shown}: the surface is not orientable (a Moebius-like band); "
+                             f"expected an open disk-like patch")
+    if flip.sum() > n_faces / 2:
+        flip = ~flip  # keep the winding most of the file's faces have
+    out = faces.copy()
+    out[flip] = out[flip][:, ::-1]
+    return out
+
+
+def _boundary_loop(shown: str, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Vertex indices of the single boundary loop, in the faces' winding order (faces must be
+    consistently oriented, see `_orient_faces`)."""
+    directed, keys, inverse, counts = _edges(faces)
     n_components = _components(len(vertices), keys)
     euler = len(vertices) - len(keys) + len(faces)
     on_boundary = counts[inverse] == 1
@@ -237,8 +285,9 @@ def _corner_indices(loop_xyz: np.ndarray) -> np.ndarray:
     """Positions in the loop of the four most corner-like vertices, in loop order.
 
     Corner-likeness is the turning angle between the chords to the boundary points an arc
-    length h = perimeter / 40 before and after (robust to small zigzags of the polyline);
-    corners are picked greedily, each at least a tenth of the perimeter from the others.
+    length h = perimeter / 80 before and after (robust to small zigzags of the polyline);
+    corners are picked greedily, each at least 2.5 h from the others (so a corner is not
+    picked twice, while sides down to 1/32 of the perimeter keep both their corners).
     """
     n = len(loop_xyz)
     if n < 4:
@@ -252,17 +301,17 @@ def _corner_indices(loop_xyz: np.ndarray) -> np.ndarray:
         arc = np.mod(arc, perimeter)
         return np.stack([np.interp(arc, s, closed[:, c]) for c in range(3)], axis=1)
 
-    h = perimeter / 40
+    h = perimeter / 80
     a = at(s[:-1] - h) - loop_xyz
     b = at(s[:-1] + h) - loop_xyz
-    cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    norms = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)
+    cos = np.einsum("ij,ij->i", a, b) / np.maximum(norms, 1e-300)
     turning = np.pi - np.arccos(np.clip(cos, -1, 1))
     chosen: list[int] = []
     order = np.argsort(-turning, kind="stable")
     for k in order:
-        d = np.abs(s[k] - s[chosen]) if chosen else np.array([np.inf])
-        d = np.minimum(d, perimeter - d)
-        if np.all(d >= perimeter / 10):
+        d = np.abs(s[k] - s[chosen])  # empty for the first pick
+        if np.all(np.minimum(d, perimeter - d) >= 2.5 * h):
             chosen.append(int(k))
         if len(chosen) == 4:
             break

@@ -1,0 +1,425 @@
+"""Flatten the edges of principal patches onto the plane, keeping their lengths (sections 3.1, 4.1, 5.1).
+
+Units: mm; angles in radians; the plane is right-handed (x, y), seen from the surface's normal
+side (n = r_u x r_v normalised), so a curve turning left on the surface turns left
+(counter-clockwise) in the plane.
+
+Method. Each edge's (u, v) samples are interpolated by a spline (degree 5 where there are
+enough samples) in the cumulative 3D chord length t. Along that smooth curve r(t) = S(u(t),
+v(t)) we integrate, interval by interval with Gauss-Legendre nodes,
+    s' = |r'|,   theta' = kg |r'| = (r' x r'') . n / |r'|^2,   (x, y)' = |r'| (cos theta, sin theta),
+with r' = r_u u' + r_v v' and r'' = r_uu u'^2 + 2 r_uv u'v' + r_vv v'^2 + r_u u'' + r_v v''
+(DESIGN.md). The planar curve has speed |r'| exactly, so its length IS the 3D length of the
+same smooth curve; the quadrature (spectral within each interval) makes both accurate to
+round-off. With `offset=t` the same (u, v) curves are flattened on the offset surface
+r + t n (paper 5.1: lines of curvature of offsets correspond), whose derivatives need n_u,
+n_v (second derivatives of r) and n_uu, n_uv, n_vv (third derivatives).
+
+Angle conventions stored per edge: `phi[:, 0]`, `phi[:, 1]` are the signed angles from the
+chord direction to the curve's tangent at its start and end (counter-clockwise positive).
+A patch that runs the edge counter-clockwise sees the paper's delta (eq. 3, positive when the
+curve leaves the polygon outward) as `FlatEdges.delta(id, reversed)`.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import legendre
+from scipy.interpolate import make_interp_spline
+
+from .errors import GeometryError
+from .geometry.diffgeo import geodesic_curvature, unit_normal
+from .geometry.surface import Derivatives, Surface
+from .patch_types import Edge
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Numerical settings of the flattening, in one place."""
+    nodes_per_interval: int = 8      # Gauss-Legendre nodes between consecutive samples
+    spline_degree: int = 5           # interpolating spline in the chord-length parameter
+    min_gap: float = 0.25            # samples closer than this * median spacing are dropped
+    degenerate_chord: float = 1e-9   # |chord| / length below this: a closed or folded edge
+    split_newton_tol: float = 1e-15  # relative arc-length tolerance of `split_edge`
+
+
+TOL = Tolerances()
+
+
+# ---------------------------------------------------------------- quadrature tables
+
+def _gauss_tables(q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes x (q,), weights w (q,) on [-1, 1] and the integration matrix S (q, q).
+
+    (S @ f)[i] = integral from -1 to x_i of the degree q-1 interpolant of f at the nodes.
+    """
+    x, w = legendre.leggauss(q)
+    vander = legendre.legvander(x, q - 1)
+    integ = np.empty((q, q))
+    for k in range(q):
+        c = np.zeros(q)
+        c[k] = 1.0
+        integ[:, k] = legendre.legval(x, legendre.legint(c, lbnd=-1))
+    return x, w, integ @ np.linalg.inv(vander)
+
+
+# ---------------------------------------------------------------- offset surface
+
+def _cross(a, b):
+    return np.cross(a, b)
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def offset_derivatives(der: Derivatives, t: float) -> Derivatives:
+    """Derivatives up to order 2 of the offset r + t n from those of r up to order 3.
+
+    n = N / |N| with N = r_u x r_v; with w = |N|: n_x = (N_x - n w_x) / w, w_x = n . N_x,
+    n_xy = (N_xy - n_x w_y - n_y w_x - n w_xy) / w, w_xy = n_y . N_x + n . N_xy.
+    """
+    if der.r_uuu is None:
+        raise ValueError("offset_derivatives needs derivatives of order 3")
+    ru, rv, ruu, ruv, rvv = der.r_u, der.r_v, der.r_uu, der.r_uv, der.r_vv
+    N = _cross(ru, rv)
+    Nu = _cross(ruu, rv) + _cross(ru, ruv)
+    Nv = _cross(ruv, rv) + _cross(ru, rvv)
+    Nuu = _cross(der.r_uuu, rv) + 2.0 * _cross(ruu, ruv) + _cross(ru, der.r_uuv)
+    Nuv = _cross(der.r_uuv, rv) + _cross(ruu, rvv) + _cross(ru, der.r_uvv)
+    Nvv = _cross(der.r_uvv, rv) + 2.0 * _cross(ruv, rvv) + _cross(ru, der.r_vvv)
+    w = np.linalg.norm(N, axis=1)[:, None]
+    n = N / w
+    wu, wv = _dot(n, Nu)[:, None], _dot(n, Nv)[:, None]
+    nu = (Nu - n * wu) / w
+    nv = (Nv - n * wv) / w
+    wuu = (_dot(nu, Nu) + _dot(n, Nuu))[:, None]
+    wuv = (_dot(nv, Nu) + _dot(n, Nuv))[:, None]
+    wvv = (_dot(nv, Nv) + _dot(n, Nvv))[:, None]
+    nuu = (Nuu - 2.0 * nu * wu - n * wuu) / w
+    nuv = (Nuv - nu * wv - nv * wu - n * wuv) / w
+    nvv = (Nvv - 2.0 * nv * wv - n * wvv) / w
+    return Derivatives(r=der.r + t * n, r_u=ru + t * nu, r_v=rv + t * nv,
+                       r_uu=ruu + t * nuu, r_uv=ruv + t * nuv, r_vv=rvv + t * nvv)
+
+
+def _evaluate(surface: Surface, u: np.ndarray, v: np.ndarray, offset: float) -> Derivatives:
+    if offset == 0.0:
+        return surface.evaluate(u, v, order=2)
+    return offset_derivatives(surface.evaluate(u, v, order=3), offset)
+
+
+# ---------------------------------------------------------------- curve fitting
+
+def _unwrap(surface: Surface, uv: np.ndarray) -> np.ndarray:
+    """Remove jumps of a whole period between consecutive samples (periodic directions)."""
+    uv = np.array(uv, float)
+    dom = surface.domain
+    for k, (periodic, width) in enumerate(zip(surface.periodic, (dom.width, dom.height))):
+        if periodic:
+            uv[:, k] = np.unwrap(uv[:, k], period=width)
+    return uv
+
+
+def _clean(pts: np.ndarray, uv: np.ndarray, min_gap: float) -> np.ndarray:
+    """Indices of the samples to keep: both ends, and interior samples not crowding a neighbour.
+
+    A tracer cut at a crossing leaves a tiny last step; interpolating through it would make the
+    spline wiggle, so such crowding interior samples are dropped (the ends are exact).
+    """
+    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    c = np.concatenate([[0.0], np.cumsum(d)])
+    if c[-1] <= 0:
+        return np.array([0, len(pts) - 1])
+    positive = d[d > 0]
+    gap = min_gap * (np.median(positive) if positive.size else 0.0)
+    keep = np.ones(len(pts), bool)
+    keep[1:-1] = (d[:-1] >= gap) & (c[-1] - c[1:-1] >= gap)
+    # a run of crowding samples may leave two kept samples that coincide: drop exact repeats
+    idx = np.flatnonzero(keep)
+    ok = np.concatenate([[True], np.diff(c[idx]) > 0])
+    ok[-1] = True
+    idx = idx[ok]
+    if len(idx) >= 2 and c[idx[-1]] - c[idx[-2]] <= 0:
+        idx = np.delete(idx, -2)
+    return idx
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """A fitted edge: kept samples, their parameters t (chord length) and the uv spline."""
+    uv: np.ndarray
+    t: np.ndarray
+    spline: object
+    kept: np.ndarray
+
+
+def _fit_edges(surface: Surface, edges: Sequence[Edge], tol: Tolerances) -> list[_Fit]:
+    uvs = [_unwrap(surface, e.uv) for e in edges]
+    sizes = [len(uv) for uv in uvs]
+    all_uv = np.concatenate(uvs)
+    pts_all = surface.points(all_uv[:, 0], all_uv[:, 1])
+    fits = []
+    start = 0
+    for e, uv, m in zip(edges, uvs, sizes):
+        pts = pts_all[start:start + m]
+        start += m
+        kept = _clean(pts, uv, tol.min_gap)
+        if len(kept) < 2:
+            raise GeometryError(f"edge {e.id}: fewer than two distinct samples")
+        uv_k, pts_k = uv[kept], pts[kept]
+        t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts_k, axis=0), axis=1))])
+        if not np.all(np.diff(t) > 0):
+            raise GeometryError(f"edge {e.id}: repeated samples")
+        k = min(tol.spline_degree, len(t) - 1)
+        spline = make_interp_spline(t, uv_k, k=k)
+        fits.append(_Fit(uv=uv_k, t=t, spline=spline, kept=kept))
+    return fits
+
+
+# ---------------------------------------------------------------- the flattened edges
+
+@dataclass(frozen=True, eq=False)
+class FlatEdges:
+    """Planar images of edges, all of them in arrays (E edges).
+
+    ids (E,): edge ids; row of an id: `row(id)`.
+    length (E,): arc length in mm, the same in 3D (of the fitted smooth curve) and in 2D.
+    chord (E, 2): end point of the planar curve, which starts at the origin heading along +x.
+    phi (E, 2): signed angles (start, end) from the chord direction to the tangent, CCW positive.
+    segment_area (E,): signed area between curve and chord in mm^2, positive when the curve lies
+        to the right of the chord (outside a patch that runs it counter-clockwise).
+    turning (E,): total heading change (integral of kg ds) in radians.
+    points (K, 2), arclength (K,), heading (K,): planar samples of all edges concatenated, at
+        the kept input samples; edge row i owns points[starts[i]:starts[i+1]].
+    kept: per edge, indices of the input samples used (crowding ones are dropped).
+    tangents_3d (E, 2, 3), normals_3d (E, 2, 3): unit tangent (in the edge's direction) and the
+        surface normal at the start and end, for corner angles.
+    offset: the offset distance t in mm the edges were flattened on.
+    """
+    ids: np.ndarray
+    length: np.ndarray
+    chord: np.ndarray
+    phi: np.ndarray
+    segment_area: np.ndarray
+    turning: np.ndarray
+    points: np.ndarray
+    arclength: np.ndarray
+    heading: np.ndarray
+    starts: np.ndarray
+    kept: tuple[np.ndarray, ...]
+    tangents_3d: np.ndarray
+    normals_3d: np.ndarray
+    offset: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "_index", {int(i): k for k, i in enumerate(self.ids)})
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def row(self, edge_id: int) -> int:
+        try:
+            return self._index[int(edge_id)]
+        except KeyError:
+            raise GeometryError(f"edge {edge_id} was not flattened") from None
+
+    def rows(self, edge_ids) -> np.ndarray:
+        return np.array([self.row(i) for i in edge_ids], dtype=int)
+
+    def curve(self, edge_id: int) -> np.ndarray:
+        """(k, 2) planar samples of one edge, starting at the origin."""
+        r = self.row(edge_id)
+        return self.points[self.starts[r]:self.starts[r + 1]]
+
+    def deltas(self, rows: np.ndarray, reversed_: np.ndarray) -> np.ndarray:
+        """(M, 2) the paper's delta at the start and end of each traversal, positive outward.
+
+        For a patch running the edge counter-clockwise (outside on the right): forward,
+        delta = (-phi_start, +phi_end); reversed (start and end swap, the chord turns by pi),
+        delta = (-phi_end, +phi_start).
+        """
+        ph = self.phi[rows]
+        rev = np.asarray(reversed_, bool)
+        start = np.where(rev, -ph[:, 1], -ph[:, 0])
+        end = np.where(rev, ph[:, 0], ph[:, 1])
+        return np.stack([start, end], -1)
+
+    def delta(self, edge_id: int, reversed_: bool = False) -> tuple[float, float]:
+        d = self.deltas(np.array([self.row(edge_id)]), np.array([reversed_]))[0]
+        return float(d[0]), float(d[1])
+
+
+def flatten_edges(surface: Surface, edges: Sequence[Edge], offset: float = 0.0, *,
+                  tol: Tolerances = TOL) -> FlatEdges:
+    """Flatten every edge at once, keeping lengths; see the module docstring.
+
+    surface: evaluated with order 2 (order 3 when offset != 0). edges: unique ids.
+    offset: t in mm, the edges are flattened on r + t n (t < the smallest radius of curvature).
+    """
+    edges = list(edges)
+    if not edges:
+        raise ValueError("flatten_edges needs at least one edge")
+    ids = np.array([e.id for e in edges], dtype=int)
+    if len(np.unique(ids)) != len(ids):
+        raise ValueError("flatten_edges: edge ids must be unique (use patch_types.unique_edges)")
+    offset = float(offset)
+    q = tol.nodes_per_interval
+    xg, wg, smat = _gauss_tables(q)
+    fits = _fit_edges(surface, edges, tol)
+
+    # nodes of every interval of every edge, plus the two ends of each edge (for tangents)
+    n_int = np.array([len(f.t) - 1 for f in fits])
+    uvn, d1n, d2n, halfs = [], [], [], []
+    ends_uv, ends_d1 = [], []
+    for f in fits:
+        h = np.diff(f.t) / 2.0
+        tn = (f.t[:-1, None] + (xg[None, :] + 1.0) * h[:, None]).ravel()
+        uvn.append(f.spline(tn))
+        d1n.append(f.spline(tn, 1))
+        d2n.append(f.spline(tn, 2))
+        halfs.append(h)
+        te = np.array([f.t[0], f.t[-1]])
+        ends_uv.append(f.spline(te))
+        ends_d1.append(f.spline(te, 1))
+    uvn, d1n, d2n = np.concatenate(uvn), np.concatenate(d1n), np.concatenate(d2n)
+    ends_uv, ends_d1 = np.concatenate(ends_uv), np.concatenate(ends_d1)
+    half = np.concatenate(halfs)                       # (I,)
+    n_nodes = len(uvn)
+    der = _evaluate(surface, np.concatenate([uvn[:, 0], ends_uv[:, 0]]),
+                    np.concatenate([uvn[:, 1], ends_uv[:, 1]]), offset)
+    du = np.concatenate([d1n[:, 0], ends_d1[:, 0]])
+    dv = np.concatenate([d1n[:, 1], ends_d1[:, 1]])
+    r1 = der.r_u * du[:, None] + der.r_v * dv[:, None]
+    speed_all = np.linalg.norm(r1, axis=1)
+    normal_all = unit_normal(der)
+    if not np.all(np.isfinite(speed_all)) or np.any(speed_all <= 0) or not np.all(np.isfinite(normal_all)):
+        raise GeometryError("flatten_edges: singular surface point or zero-speed curve on an edge")
+    # ends: unit tangents and normals
+    tan_e = (r1[n_nodes:] / speed_all[n_nodes:, None]).reshape(-1, 2, 3)
+    nor_e = normal_all[n_nodes:].reshape(-1, 2, 3)
+    # nodes: speed and heading rate theta' = kg |r'|
+    nd = Derivatives(r=der.r[:n_nodes], r_u=der.r_u[:n_nodes], r_v=der.r_v[:n_nodes],
+                     r_uu=der.r_uu[:n_nodes], r_uv=der.r_uv[:n_nodes], r_vv=der.r_vv[:n_nodes])
+    kg = geodesic_curvature(nd, d1n[:, 0], d1n[:, 1], d2n[:, 0], d2n[:, 1])
+    speed = speed_all[:n_nodes].reshape(-1, q)         # (I, q)
+    rate = (kg * speed_all[:n_nodes]).reshape(-1, q)
+
+    # edge bookkeeping over intervals: first interval of each edge
+    first = np.concatenate([[0], np.cumsum(n_int)[:-1]])
+
+    def seg_cumsum(inc: np.ndarray) -> np.ndarray:
+        """Exclusive cumulative sum of per-interval increments (I, ...) restarting at each edge."""
+        total = np.cumsum(inc, axis=0)
+        excl = total - inc
+        base = excl[first]
+        return excl - np.repeat(base, n_int, axis=0)
+
+    d_len = half * (speed @ wg)                        # (I,)
+    d_theta = half * (rate @ wg)
+    theta0 = seg_cumsum(d_theta)                       # heading at interval starts
+    theta_n = theta0[:, None] + half[:, None] * (rate @ smat.T)     # (I, q) heading at nodes
+    vel = speed[..., None] * np.stack([np.cos(theta_n), np.sin(theta_n)], -1)   # (I, q, 2)
+    d_pos = half[:, None] * np.einsum("iqk,q->ik", vel, wg)               # (I, 2)
+    pos0 = seg_cumsum(d_pos)                                               # (I, 2)
+    pos_n = pos0[:, None, :] + half[:, None, None] * np.einsum("pq,iqk->ipk", smat, vel)
+    # Green: area between curve and chord = 1/2 integral (x y' - y x'), chord through origin adds 0
+    green = 0.5 * (pos_n[..., 0] * vel[..., 1] - pos_n[..., 1] * vel[..., 0])
+    d_area = half * (green @ wg)
+    s0 = seg_cumsum(d_len)
+
+    last = first + n_int - 1
+    length = s0[last] + d_len[last]
+    turning = theta0[last] + d_theta[last]
+    chord = pos0[last] + d_pos[last]
+    area = np.add.reduceat(d_area, first)
+    bad = np.linalg.norm(chord, axis=1) <= tol.degenerate_chord * length
+    if np.any(bad):
+        raise GeometryError(f"edges {ids[bad].tolist()} close on themselves (zero chord)")
+    gamma = np.arctan2(chord[:, 1], chord[:, 0])
+    wrap = lambda a: np.mod(a + math.pi, TWO_PI) - math.pi  # noqa: E731
+    phi = np.stack([wrap(-gamma), wrap(turning - gamma)], -1)
+
+    # planar samples at the kept input samples: interval starts plus each edge's end
+    pts, arc, head, starts = [], [], [], [0]
+    for k in range(len(fits)):
+        sl = slice(first[k], first[k] + n_int[k])
+        pts.append(np.vstack([pos0[sl], chord[k]]))
+        arc.append(np.append(s0[sl], length[k]))
+        head.append(np.append(theta0[sl], turning[k]))
+        starts.append(starts[-1] + n_int[k] + 1)
+    return FlatEdges(ids=ids, length=length, chord=chord, phi=phi, segment_area=area,
+                     turning=turning, points=np.concatenate(pts), arclength=np.concatenate(arc),
+                     heading=np.concatenate(head), starts=np.array(starts),
+                     kept=tuple(f.kept for f in fits), tangents_3d=tan_e, normals_3d=nor_e,
+                     offset=offset)
+
+
+# ---------------------------------------------------------------- helpers for the patch builder
+
+def corner_angles(flat: FlatEdges, edges: Sequence[tuple[Edge, bool]]) -> np.ndarray:
+    """(N,) true 3D interior angles in (0, 2 pi) at the corners of a patch (corner k = start of edge k).
+
+    The angle turns the outgoing tangent of edge k counter-clockwise about the normal onto the
+    tangent pointing back along edge k - 1. Use it as the target at boundary corners (section
+    4.1: a line of curvature meeting a boundary curve, or two boundary curves).
+    """
+    n = len(edges)
+    out = np.empty((n, 3))
+    back = np.empty((n, 3))
+    nor = np.empty((n, 3))
+    for k, (e, rev) in enumerate(edges):
+        r = flat.row(e.id)
+        t = flat.tangents_3d[r]
+        out[k] = -t[1] if rev else t[0]
+        nor[k] = flat.normals_3d[r, 1 if rev else 0]
+        pe, prev = edges[k - 1]
+        tp = flat.tangents_3d[flat.row(pe.id)]
+        back[k] = tp[0] if prev else -tp[1]
+    ang = np.arctan2(np.einsum("ij,ij->i", np.cross(out, back), nor), np.einsum("ij,ij->i", out, back))
+    return np.mod(ang, TWO_PI)
+
+
+def split_edge(surface: Surface, edge: Edge, ids: tuple[int, int], *, tol: Tolerances = TOL) -> tuple[Edge, Edge]:
+    """Split `edge` at its arc-length middle (section 4.2, two-sided patches) into two Edges.
+
+    The point is found on the same smooth curve `flatten_edges` integrates (base surface).
+    The halves carry `ids`, the parent's kind and `split_of=edge.id`; the patch builder uses
+    these two objects in BOTH patches that share the curve (target angle pi at the split).
+    """
+    fit = _fit_edges(surface, [edge], tol)[0]
+    xg, wg, _ = _gauss_tables(tol.nodes_per_interval)
+
+    def speed(tt: np.ndarray) -> np.ndarray:
+        uv, d = fit.spline(tt), fit.spline(tt, 1)
+        der = surface.evaluate(uv[:, 0], uv[:, 1], order=1)
+        return np.linalg.norm(der.r_u * d[:, :1] + der.r_v * d[:, 1:], axis=1)
+
+    def arc(a: float, b: float) -> float:
+        h = (b - a) / 2.0
+        return float(h * (speed(a + (xg + 1.0) * h) @ wg))
+
+    pieces = np.array([arc(a, b) for a, b in zip(fit.t[:-1], fit.t[1:])])
+    cum = np.concatenate([[0.0], np.cumsum(pieces)])
+    target = cum[-1] / 2.0
+    j = int(np.clip(np.searchsorted(cum, target) - 1, 0, len(pieces) - 1))
+    tm = fit.t[j] + (fit.t[j + 1] - fit.t[j]) * (target - cum[j]) / pieces[j]
+    for _ in range(50):  # Newton on s(t) = target; s' = speed
+        step = (cum[j] + arc(fit.t[j], tm) - target) / speed(np.array([tm]))[0]
+        tm -= step
+        if abs(step) <= tol.split_newton_tol * fit.t[-1]:
+            break
+    mid = fit.spline(np.array([tm]))[0]
+    uv = fit.uv
+    # drop samples that would crowd the new end point
+    spacing = np.median(np.diff(fit.t))
+    left = uv[fit.t < tm - tol.min_gap * spacing]
+    right = uv[fit.t > tm + tol.min_gap * spacing]
+    a = Edge(id=ids[0], uv=np.vstack([left, mid]), kind=edge.kind, split_of=edge.id)
+    b = Edge(id=ids[1], uv=np.vstack([mid, right]), kind=edge.kind, split_of=edge.id)
+    return a, b
