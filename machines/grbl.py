@@ -20,7 +20,7 @@ from typing import Callable
 
 from machines.errors import (Aborted, DeviceBusy, DeviceDisconnected, DeviceTimeout, JobError,
                              LineTooLong, MachineError, Resume, SettingsMismatch, StreamFault)
-from machines.transport import LineSplitter, Timeouts, Transport
+from machines.transport import LineSplitter, StopSwitch, Timeouts, Transport
 
 RX_BUFFER_BYTES = 127        # of the 128-byte ring buffer (one slot always stays empty)
 LINE_MAX = 80                # GRBL's line buffer, in characters without the LF
@@ -455,6 +455,7 @@ def resume_preamble(lines: list[GLine], from_line: int,
 
 # --------------------------------------------------------------------------- the streamer
 
+
 @dataclass
 class StreamResult:
     acked: list[int] = field(default_factory=list)              # file lines with their ok
@@ -474,8 +475,10 @@ class GrblStreamer:
     def __init__(self, link: GrblLink, lines: list[GLine], *, start: int = 0,
                  preamble: list[str] = (), counting: bool = True, check: bool = False,
                  on_progress: Callable[[int, int, Status | None], None] = lambda *a: None,
-                 on_interrupt: Callable[[], bool] = lambda: False, sheet: str | None = None):
+                 on_interrupt: Callable[[], bool] = lambda: False, stop: StopSwitch | None = None,
+                 sheet: str | None = None):
         self.link, self.check, self.counting, self.sheet = link, check, counting, sheet
+        self.stop = stop
         pre = [GLine(0, text, Modal(), (math.nan,) * 3, (math.nan,) * 3) for text in preamble]
         self.items = pre + list(lines[start:])
         self.total = len(lines) - start
@@ -497,6 +500,8 @@ class GrblStreamer:
         try:
             while nxt < len(self.items) or self._inflight:
                 try:
+                    if self.stop is not None and self.stop.requested:
+                        self._interrupted()
                     nxt = self._fill(nxt)
                     now = time.monotonic()
                     if now >= next_poll:
@@ -510,8 +515,10 @@ class GrblStreamer:
             self.result.seconds = time.monotonic() - t0
             while not self.check:
                 try:
-                    self._wait_idle()
-                    break
+                    if self.stop is not None and self.stop.requested:
+                        self._interrupted()
+                    if self._idle_now():
+                        break
                 except KeyboardInterrupt:
                     self._interrupted()
         except (DeviceDisconnected, DeviceTimeout) as exc:
@@ -598,25 +605,29 @@ class GrblStreamer:
         if now - self._idle_since > patience + sum(g.dwell_s for g, _ in self._inflight):
             self._fault("lost", None, self._inflight[0][0])
 
-    def _wait_idle(self) -> None:
-        """After the last ok: poll until the moves in GRBL's planner are done."""
-        while True:
-            status = self.link.query_status(self.link.timeouts.reply_s)
-            if status.state == "Idle":
-                self._done_moves = len(self._acked_moves)
-                return
-            if status.state == "Alarm":
-                self._fault("alarm", None, None)
-            time.sleep(STATUS_PERIOD_S)
+    def _idle_now(self) -> bool:
+        """After the last ok: one status poll; True once the planner's moves are done."""
+        status = self.link.query_status(self.link.timeouts.reply_s)
+        if status.state == "Idle":
+            self._done_moves = len(self._acked_moves)
+            return True
+        if status.state == "Alarm":
+            self._fault("alarm", None, None)
+        self.on_progress(len(self.result.acked), self.total, status)
+        time.sleep(STATUS_PERIOD_S)
+        return False
 
     # -- stopping
     def _interrupted(self) -> None:
+        """Ctrl-C: feed hold at once, then go on (~) or stop cleanly, as `on_interrupt` says."""
         self.link.realtime(HOLD)
         try:
             go_on = self.on_interrupt()
         except KeyboardInterrupt:
             go_on = False
         if go_on:
+            if self.stop is not None:
+                self.stop.requested = False
             self.link.realtime(START)
             return
         status = self._stop()

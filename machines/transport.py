@@ -79,3 +79,33 @@ class LineSplitter:
 
     def clear(self) -> None:
         self._buf.clear()
+
+
+class StopSwitch:
+    """Ctrl-C as a request the streamers honour at a safe point (between lines or chunks).
+
+    Inside `with StopSwitch() as stop:` the first SIGINT sets `stop.requested`; a second one
+    raises KeyboardInterrupt as usual. Outside the main thread it installs nothing.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> "StopSwitch":
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None

@@ -246,7 +246,7 @@ class FlatEdges:
         """
         ph = self.phi[rows]
         rev = np.asarray(reversed_, bool)
-        start = np.where(rev, -ph[:, 1], -ph[:, 0])
+        start = np.where(rev, ph[:, 1], -ph[:, 0])
         end = np.where(rev, ph[:, 0], ph[:, 1])
         return np.stack([start, end], -1)
 

@@ -36,6 +36,8 @@ import numpy as np
 from .errors import GeometryError
 from .toolpath import TOL, Label, Part, PlacedPart, Sheet, rotate_translate
 
+_STRIP_SHARE = 0.4           # of the time budget, for the first strip of all parts
+_CALL_OVERHEAD_S = 0.6       # spyrrow's set-up time per call beyond its time budget, about
 # approximate advance of our single-stroke font per character, in capital heights (the font
 # itself lives in machines/, which pipeline/ does not import)
 _LABEL_ADVANCE = 0.95
@@ -417,20 +419,22 @@ def _pack(items: list[_Item], *, width: float, height: float, gap: float,
     limit = width + gap          # right edge of the printable area in the spyrrow frame
     sheet_area = width * height
     budget = max(solver.left(), 0.0)
-    strip = solver.solve(items, _whole_seconds(0.4 * budget))
+    strip = solver.solve(items, _whole_seconds(_STRIP_SHARE * budget))
     if strip.width <= limit + gap + TOL.layout_mm:
         return [strip]
     layouts = _windows(strip, limit=limit, gap=gap)
-    lower = max(math.ceil(sum(it.area for it in items) / sheet_area),
-                math.ceil(strip.width / (limit + gap)) - 1, 1)
-    groups = len(layouts) - 1
-    while groups >= lower and solver.left() > 1.0:
-        seconds = _whole_seconds(0.8 * solver.left() / groups)
-        fewer = _partition(strip, groups, limit=limit, solver=solver, seconds=seconds)
-        if fewer is None:
+    # slices as dense as the strip need ceil(strip length / sheet length) sheets: try that
+    # first, then one more at a time while it still beats the windows
+    lower = max(math.ceil(sum(it.area for it in items) / sheet_area), 1)
+    target = max(lower, math.ceil(strip.width / (limit + gap)))
+    for groups in range(target, len(layouts)):
+        if solver.left() < _CALL_OVERHEAD_S * groups:
             break
-        layouts = fewer
-        groups -= 1
+        seconds = _whole_seconds(solver.left() / groups - _CALL_OVERHEAD_S)
+        fewer = _partition(strip, groups, limit=limit, solver=solver, seconds=seconds)
+        if fewer is not None:
+            layouts = fewer
+            break
     return _merge_last(layouts, limit=limit, sheet_area=sheet_area, solver=solver)
 
 

@@ -1,0 +1,476 @@
+"""Unfolding patches into principal quads (paper 4.1-4.4, appendix A.1, table 2).
+
+Truth: finite differences for every derivative; planar and developable (cylinder) patches,
+whose unfolding is known exactly; Gauss-Bonnet for the angle sums of curved patches; the
+paper's table 2 for the Dupin cyclide.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.errors import GeometryError
+from pipeline.flatten import corner_angles, flatten_edges, split_edge
+from pipeline.geometry.analytic import DupinCyclide
+from pipeline.geometry.diffgeo import gaussian_curvature
+from pipeline.geometry.surface import Derivatives, Domain, Surface
+from pipeline.patch_types import Edge, Patch, iso_grid_patches, unique_edges
+from pipeline.unfold import (
+    fan_angles,
+    fan_f_ang,
+    quad_angles,
+    quad_f_ang,
+    solve_fans,
+    unfold,
+)
+
+# paper, table 2, ring Dupin cyclide a=100, b=95, mu=60: 224 patches
+PAPER_CYCLIDE = {"patches": 224, "e_ang_ave_deg": 1.60, "e_ang_max_deg": 3.58, "e_area_pct": 1.87}
+
+
+# ---------------------------------------------------------------- test-local surfaces
+
+class Plane(Surface):
+    """r = (u, v, 0): (u, v) are plane coordinates in mm, normal +z."""
+    name = "plane"
+    domain = Domain(-1e3, 1e3, -1e3, 1e3)
+
+    def _evaluate(self, u, v, order):
+        z, o = np.zeros_like(u), np.ones_like(u)
+        zero = np.zeros((len(u), 3))
+        d = {"r": np.c_[u, v, z], "r_u": np.c_[o, z, z], "r_v": np.c_[z, o, z]}
+        if order >= 2:
+            d.update(r_uu=zero, r_uv=zero, r_vv=zero)
+        if order >= 3:
+            d.update(r_uuu=zero, r_uuv=zero, r_uvv=zero, r_vvv=zero)
+        return Derivatives(**d)
+
+
+class Cylinder(Surface):
+    """r = (R cos u, R sin u, v), outward normal; developable, developed by (x, y) = (R u, v)."""
+    name = "cylinder"
+    domain = Domain(-math.pi, math.pi, -500.0, 500.0)
+
+    def __init__(self, R: float):
+        self.R = R
+
+    def _evaluate(self, u, v, order):
+        R = self.R
+        cu, su, z, o = np.cos(u), np.sin(u), np.zeros_like(u), np.ones_like(u)
+        zero = np.zeros((len(u), 3))
+        d = {"r": np.c_[R * cu, R * su, v], "r_u": np.c_[-R * su, R * cu, z], "r_v": np.c_[z, z, o]}
+        if order >= 2:
+            d.update(r_uu=np.c_[-R * cu, -R * su, z], r_uv=zero, r_vv=zero)
+        if order >= 3:
+            d.update(r_uuu=np.c_[R * su, -R * cu, z], r_uuv=zero, r_uvv=zero, r_vvv=zero)
+        return Derivatives(**d)
+
+
+PLANE = Plane()
+CYL = Cylinder(40.0)
+
+
+# ---------------------------------------------------------------- helpers
+
+def _interior_angles(V: np.ndarray) -> np.ndarray:
+    u = np.roll(V, -1, 0) - V
+    w = np.roll(V, 1, 0) - V
+    return np.mod(np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0], (u * w).sum(-1)), 2 * math.pi)
+
+
+def _shoelace(V: np.ndarray) -> float:
+    x, y = V[:, 0], V[:, 1]
+    return 0.5 * float((x * np.roll(y, -1) - np.roll(x, -1) * y).sum())
+
+
+def _congruent(A: np.ndarray, B: np.ndarray) -> float:
+    """Largest deviation (mm) of B from A after the best proper rigid motion (2D Kabsch)."""
+    a, b = A - A.mean(0), B - B.mean(0)
+    U, _, Vt = np.linalg.svd(b.T @ a)
+    D = np.diag([1.0, np.sign(np.linalg.det(U @ Vt))])   # proper rotations only: mirrors fail
+    R = U @ D @ Vt
+    return float(np.abs(b @ R - a).max())
+
+
+def _develop_edges(curves, start_id, reversed_flags=None, R=CYL.R):
+    """Edges on the cylinder from planar curves (k, 2) in its development (x, y) = (R u, v)."""
+    return [Edge(start_id + k, np.c_[c[:, 0] / R, c[:, 1]], "boundary") for k, c in enumerate(curves)]
+
+
+def _bezier(p0, p1, bulge, m=80):
+    """Quadratic Bezier from p0 to p1 whose control point sits `bulge` (mm) right of the chord."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    ctrl = (p0 + p1) / 2 + bulge * np.array([d[1], -d[0]]) / np.linalg.norm(d)
+    t = np.linspace(0, 1, m)[:, None]
+    return (1 - t) ** 2 * p0 + 2 * t * (1 - t) * ctrl + t * t * p1
+
+
+def _polygon_patch(surface, V, pid=0, bulges=None, start_id=0, develop=False):
+    """A patch with (optionally curved) edges through the corners V (N, 2), counter-clockwise;
+    targets and area from the plane figure itself (independent of the code under test)."""
+    N = len(V)
+    bulges = np.zeros(N) if bulges is None else bulges
+    curves = [_bezier(V[k], V[(k + 1) % N], bulges[k]) for k in range(N)]
+    ring = np.vstack([c[:-1] for c in curves])
+    # interior angle at corner k from the Bezier end tangents (its first and last control legs)
+    ctrl_out = [_ctrl(V[k], V[(k + 1) % N], bulges[k]) - V[k] for k in range(N)]
+    ctrl_in = [V[(k + 1) % N] - _ctrl(V[k], V[(k + 1) % N], bulges[k]) for k in range(N)]
+    targets = []
+    for k in range(N):
+        a, b = ctrl_out[k], -ctrl_in[k - 1]
+        targets.append(np.mod(math.atan2(a[0] * b[1] - a[1] * b[0], a @ b), 2 * math.pi))
+    if develop:
+        edges = _develop_edges(curves, start_id)
+    else:
+        edges = [Edge(start_id + k, c, "boundary") for k, c in enumerate(curves)]
+    area = _shoelace(_dense_ring(V, bulges))
+    patch = Patch(id=pid, edges=tuple((e, False) for e in edges), corner_targets=targets, area_3d_mm2=area)
+    return patch, ring
+
+
+def _ctrl(p0, p1, bulge):
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    return (p0 + p1) / 2 + bulge * np.array([d[1], -d[0]]) / np.linalg.norm(d)
+
+
+def _dense_ring(V, bulges, m=4000):
+    N = len(V)
+    return np.vstack([_bezier(V[k], V[(k + 1) % N], bulges[k], m)[:-1] for k in range(N)])
+
+
+def _unfold_one(surface, patch, **kw):
+    flat = flatten_edges(surface, unique_edges([patch]))
+    return unfold([patch], flat, **kw)
+
+
+# ---------------------------------------------------------------- derivatives (A.1, eqs. 13-23)
+
+def test_quad_f_ang_derivatives_match_finite_differences():
+    rng = np.random.default_rng(0)
+    P = 50
+    a, b, c, d = (rng.uniform(5, 15, P) for _ in range(4))
+    lo = np.maximum(np.abs(a - d), np.abs(b - c))
+    hi = np.minimum(a + d, b + c)
+    ok = lo < hi
+    e = lo + rng.uniform(0.2, 0.8, P) * (hi - lo)
+    th = np.arccos((a * a + d * d - e * e) / (2 * a * d))
+    a, b, c, d, th = a[ok], b[ok], c[ok], d[ok], th[ok]
+    delta = rng.normal(0, 0.05, (len(a), 4))
+    target = np.pi / 2 + rng.normal(0, 0.1, (len(a), 4))
+    F, F1, F2 = quad_f_ang(th, a, b, c, d, delta, target)
+    h = 1e-6
+    Fp, F1p, _ = quad_f_ang(th + h, a, b, c, d, delta, target)
+    Fm, F1m, _ = quad_f_ang(th - h, a, b, c, d, delta, target)
+    assert np.allclose((Fp - Fm) / (2 * h), F1, rtol=1e-6, atol=1e-7)
+    assert np.allclose((F1p - F1m) / (2 * h), F2, rtol=1e-5, atol=1e-6)
+    # each Psi_i derivative too (A-1..A-22)
+    psi, dpsi, ddpsi, _ = quad_angles(th, a, b, c, d)
+    pp, dp, _, _ = quad_angles(th + h, a, b, c, d)
+    pm, dm, _, _ = quad_angles(th - h, a, b, c, d)
+    assert np.allclose((pp - pm) / (2 * h), dpsi, rtol=1e-6, atol=1e-7)
+    assert np.allclose((dp - dm) / (2 * h), ddpsi, rtol=1e-5, atol=1e-6)
+    # the polygon angles sum to 2 pi and equal the fan formulas with N = 4
+    assert np.allclose(psi.sum(1), 2 * np.pi)
+    fpsi, fg, fh, feas = fan_angles(th[:, None], np.stack([a, b, c, d], 1))
+    assert feas.all()
+    assert np.allclose(fpsi, psi, atol=1e-13)
+    assert np.allclose(fg[..., 0], dpsi, atol=1e-10)
+    assert np.allclose(fh[..., 0, 0], ddpsi, atol=1e-9)
+
+
+@pytest.mark.parametrize("N", [5, 6, 7])
+def test_fan_f_ang_gradient_and_hessian_match_finite_differences(N):
+    rng = np.random.default_rng(N)
+    P, n = 8, N - 3
+    ang = np.linspace(0, 2 * np.pi, N, endpoint=False)[None] + rng.normal(0, 0.1, (P, N))
+    V = np.stack([np.cos(ang), np.sin(ang)], -1) * 10 * (1 + rng.normal(0, 0.1, (P, N, 1)))
+    s = np.linalg.norm(np.roll(V, -1, 1) - V, axis=2)
+    theta = np.stack([_fan_theta(V[k]) for k in range(P)])
+    psi, _, _, feas = fan_angles(theta, s)
+    assert feas.all()
+    assert np.allclose(psi, np.stack([_interior_angles(V[k]) for k in range(P)]), atol=1e-12)
+    delta = rng.normal(0, 0.05, (P, N))
+    target = psi + rng.normal(0, 0.05, (P, N))
+    F, g, H, _ = fan_f_ang(theta, s, delta, target)
+    h = 1e-6
+    for i in range(n):
+        step = np.zeros(n)
+        step[i] = h
+        Fp, gp, _, _ = fan_f_ang(theta + step, s, delta, target)
+        Fm, gm, _, _ = fan_f_ang(theta - step, s, delta, target)
+        assert np.allclose((Fp - Fm) / (2 * h), g[:, i], rtol=1e-6, atol=1e-7)
+        assert np.allclose((gp - gm) / (2 * h), H[:, :, i], rtol=1e-5, atol=1e-6)
+    assert np.allclose(H, np.swapaxes(H, 1, 2), atol=1e-12)
+
+
+def _fan_theta(V):
+    """Fan angles at V_i between V_i V_(i+1) and V_i V_(N-1), from the geometry (truth)."""
+    N = len(V)
+    out = []
+    for i in range(N - 3):
+        u, w = V[i + 1] - V[i], V[N - 1] - V[i]
+        out.append(math.atan2(u[0] * w[1] - u[1] * w[0], u @ w))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("V, case", [
+    (np.array([(0, 1), (3, -1), (3, 3), (-3, 3), (-3, -1)], float), "theta_0 > pi (V0 concave), eqs. 20-21"),
+    (np.array([(0, 0), (4, 0), (1.5, 1.5), (4, 4), (0, 4)], float), "theta_1 < 0 (V2 concave), eqs. 18-19"),
+])
+def test_concave_sign_rules(V, case):
+    """Fig. 11's two cases, solved with the fan from V4 as given (no relabelling)."""
+    true = _interior_angles(V)
+    s = np.linalg.norm(np.roll(V, -1, 0) - V, axis=1)
+    theta = _fan_theta(V)
+    theta[0] = true[0]                       # the interior angle at V0, in (0, 2 pi)
+    psi, _, _, feas = fan_angles(theta[None], s[None])
+    assert feas[0]
+    assert np.allclose(psi[0], true, atol=1e-12), case
+    th, psi, it, ok, reasons = solve_fans(s[None], np.zeros((1, 5)), true[None])
+    assert ok[0], reasons
+    assert np.allclose(psi[0], true, atol=1e-10)
+    assert np.allclose(th[0], theta, atol=1e-10)
+
+
+# ---------------------------------------------------------------- exact cases
+
+def test_planar_rectangle_has_zero_error():
+    V = np.array([[0, 0], [30, 0], [30, 12], [0, 12]], float)
+    patch, _ = _polygon_patch(PLANE, V)
+    q = _unfold_one(PLANE, patch).quads[0]
+    assert q.converged
+    assert np.abs(q.angle_error_deg).max() < 1e-10
+    assert q.area_2d == pytest.approx(360.0, rel=1e-12)
+    assert _congruent(V, q.corners) < 1e-10
+
+
+QUADS = {
+    "convex": np.array([[0, 0], [20, -2], [24, 15], [3, 11]], float),
+    "kite": np.array([[0, 0], [10, -8], [30, 0], [10, 8]], float),
+}
+for _k in range(4):  # a dart with its concave corner at each position
+    QUADS[f"concave_at_{_k}"] = np.roll(np.array([[0, 0], [20, 0], [8, 5], [0, 20]], float), -_k, 0)
+PENTAGONS = {"convex": np.array([[0, 0], [20, 0], [26, 12], [10, 22], [-4, 11]], float)}
+for _k in range(5):  # a house with a notch at each position
+    PENTAGONS[f"concave_at_{_k}"] = np.roll(np.array([(0, 1), (3, -1), (3, 3), (-3, 3), (-3, -1)], float) * 5, -_k, 0)
+PENTAGONS["theta_negative"] = np.array([(0, 0), (4, 0), (1.5, 1.5), (4, 4), (0, 4)], float) * 5
+
+
+@pytest.mark.parametrize("name", list(QUADS) + [f"penta_{k}" for k in PENTAGONS] + ["hexagon"])
+def test_planar_polygons_with_straight_edges_are_reproduced(name):
+    if name in QUADS:
+        V = QUADS[name]
+    elif name == "hexagon":
+        V = np.array([[0, 0], [10, -3], [22, 0], [25, 10], [12, 18], [-2, 9]], float)
+    else:
+        V = PENTAGONS[name[len("penta_"):]]
+    assert _shoelace(V) > 0
+    patch, _ = _polygon_patch(PLANE, V)
+    q = _unfold_one(PLANE, patch).quads[0]
+    assert q.converged, q.reason
+    assert np.abs(q.angle_error_deg).max() < 1e-7
+    assert _congruent(V, q.corners) < 1e-8
+    assert q.area_2d == pytest.approx(_shoelace(V), rel=1e-10)
+
+
+@pytest.mark.parametrize("N", [3, 4, 5])
+def test_developable_patch_with_curved_edges_is_exact(N):
+    """A patch of a cylinder bounded by curves that are neither straight nor lines of curvature
+    (boundary kind, true 3D corner angles): its development is the exact answer."""
+    corners = {3: [[0, 0], [40, 5], [15, 35]], 4: [[0, 0], [45, -5], [50, 30], [-5, 28]],
+               5: [[0, 0], [40, -4], [52, 20], [25, 42], [-6, 22]]}[N]
+    V = np.array(corners, float)
+    bulges = np.array([3.0, -2.0, 4.0, 1.5, -1.0][:N])
+    patch, ring = _polygon_patch(CYL, V, bulges=bulges, develop=True)
+    flat = flatten_edges(CYL, unique_edges([patch]))
+    # the targets computed from the plane figure agree with the 3D corner angles
+    assert np.allclose(corner_angles(flat, patch.edges), patch.corner_targets, atol=1e-9)
+    quads = unfold([patch], flat)
+    q = quads.quads[0]
+    assert q.converged
+    assert np.abs(q.angle_error_deg).max() < 1e-6
+    assert _congruent(V, q.corners) < 1e-7
+    assert _congruent(ring, q.outline) < 1e-7
+    assert abs(q.area_2d - patch.area_3d_mm2) / patch.area_3d_mm2 < 1e-6
+    assert quads.e_area_pct < 1e-4 and quads.e_ang_max_deg < 1e-6
+
+
+def test_two_sided_patch_split_and_shared_with_its_neighbour():
+    """A lens of two curves (development of a cylinder patch) split at the arc-length middles
+    with angle pi there; the neighbour above uses the same halves and gets a fifth corner."""
+    A, B = np.array([0.0, 0.0]), np.array([40.0, 0.0])
+    lower = _develop_edges([_bezier(A, B, 6.0)], 100)[0]           # bulges below (right of A->B)
+    upper = _develop_edges([_bezier(A, B, -6.0)], 101)[0]          # bulges above
+    l1, l2 = split_edge(CYL, lower, (110, 111))
+    u1, u2 = split_edge(CYL, upper, (112, 113))
+    top = _develop_edges([np.linspace(B, [40, 30], 20), np.linspace([40, 30], [0, 30], 40),
+                          np.linspace([0, 30], A, 20)], 120)
+    lens_edges = ((l1, False), (l2, False), (u2, True), (u1, True))
+    nb_edges = ((u1, False), (u2, False)) + tuple((e, False) for e in top)
+    edges = unique_edges([Patch(0, lens_edges, [1.0] * 4, 1.0), Patch(1, nb_edges, [1.0] * 5, 1.0)])
+    flat = flatten_edges(CYL, edges)
+    lens_t = corner_angles(flat, lens_edges)
+    nb_t = corner_angles(flat, nb_edges)
+    # the halves meet at pi (up to the end tangents of two separate spline fits)
+    assert lens_t[1] == pytest.approx(math.pi, abs=1e-6) and lens_t[3] == pytest.approx(math.pi, abs=1e-6)
+    assert nb_t[1] == pytest.approx(math.pi, abs=1e-6)
+    lens_t[[1, 3]] = nb_t[1] = math.pi        # what the patch builder sets at split points
+    arc_lo, arc_up = _bezier(A, B, 6.0, 4000), _bezier(A, B, -6.0, 4000)
+    lens_area = _shoelace(np.vstack([arc_lo[:-1], arc_up[::-1][:-1]]))
+    nb_area = _shoelace(np.vstack([arc_up, [[40.0, 30.0], [0.0, 30.0]]]))
+    patches = [Patch(0, lens_edges, lens_t, lens_area, sides=2), Patch(1, nb_edges, nb_t, nb_area, sides=4)]
+    quads = unfold(patches, flat)
+    lens, nb = quads.quads
+    assert (lens.sides, len(lens.corners), nb.sides, len(nb.corners)) == (2, 4, 4, 5)
+    assert lens.converged and nb.converged
+    assert np.abs(lens.angle_error_deg).max() < 1e-5 and np.abs(nb.angle_error_deg).max() < 1e-5
+    assert lens.area_2d == pytest.approx(lens_area, rel=1e-6)
+    assert nb.area_2d == pytest.approx(nb_area, rel=1e-6)
+    # the shared halves have the same shape in both quads
+    lens_u = np.vstack([lens.outline[lens.edge_starts[2]:lens.edge_starts[4]], lens.outline[:1]])[::-1]
+    nb_u = nb.outline[nb.edge_starts[0]:nb.edge_starts[2] + 1]
+    assert _congruent(lens_u, nb_u) < 1e-7
+
+
+def test_mixed_sizes_in_one_call_and_failure_reporting():
+    """3-, 4- and 5-sided patches together; a quad whose sides admit no quadrilateral is reported
+    by id with its reason (or raises), never kept silently."""
+    tri, _ = _polygon_patch(PLANE, np.array([[0, 0], [10, 0], [3, 8]], float), pid=1, start_id=0)
+    quad, _ = _polygon_patch(PLANE, QUADS["convex"], pid=2, start_id=10)
+    penta, _ = _polygon_patch(PLANE, PENTAGONS["convex"], pid=3, start_id=20)
+    bad_pts = [np.array([[0, 0], [30, 0]]), np.array([[30, 0], [30, 1]]), np.array([[30, 1], [29, 1]]),
+               np.array([[29, 1], [29, 2]])]
+    bad = Patch(4, tuple((Edge(30 + k, np.linspace(p[0], p[1], 5), "boundary"), False)
+                         for k, p in enumerate(bad_pts)), [math.pi / 2] * 4, 30.0)
+    patches = [tri, quad, penta, bad]
+    flat = flatten_edges(PLANE, unique_edges(patches))
+    with pytest.raises(GeometryError, match="patch 4"):
+        unfold(patches, flat)
+    quads = unfold(patches, flat, on_failure="report")
+    assert [q.converged for q in quads.quads] == [True, True, True, False]
+    assert len(quads.failures) == 1 and quads.failures[0][0] == 4
+    assert "no quadrilateral" in quads.failures[0][1]
+    assert quads.by_id(1).iterations == 0
+    assert quads.e_ang_max_deg < 1e-7     # the failed patch is left out of the figures
+
+
+def test_non_convergence_is_reported():
+    V = QUADS["convex"]
+    patch, _ = _polygon_patch(PLANE, V)
+    t = patch.corner_targets + np.array([0.2, -0.1, 0.15, 0.05])
+    p2 = Patch(0, patch.edges, t, patch.area_3d_mm2)
+    quads = unfold([p2], flatten_edges(PLANE, unique_edges([p2])), max_iterations=1, on_failure="report")
+    assert not quads.quads[0].converged and "did not converge" in quads.failures[0][1]
+
+
+# ---------------------------------------------------------------- the Dupin cyclide (table 2)
+
+CYCLIDE = DupinCyclide(100.0, 95.0, 60.0)
+
+
+def _curvature_balanced_lines(n_u: int, n_v: int, grid: int = 480):
+    """Iso-lines placed so that every row / column of cells holds the same integral of |K| dA
+    (a net denser where the surface bends more, like a curvature-aware seeding)."""
+    g = (np.arange(grid) + 0.5) * 2 * np.pi / grid
+    U, V = np.meshgrid(g, g, indexing="ij")
+    d = CYCLIDE.evaluate(U.ravel(), V.ravel(), order=2)
+    w = (np.abs(gaussian_curvature(d)) * np.linalg.norm(np.cross(d.r_u, d.r_v), axis=1)).reshape(U.shape)
+
+    def place(marginal, n):
+        c = np.concatenate([[0.0], np.cumsum(marginal)])
+        return np.interp(np.arange(n) / n, c / c[-1], np.linspace(0, 2 * np.pi, grid + 1))
+
+    return place(w.sum(1), n_u), place(w.sum(0), n_v)
+
+
+@pytest.fixture(scope="module")
+def cyclide_uniform():
+    us = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    vs = np.linspace(0, 2 * np.pi, 14, endpoint=False)
+    patches = iso_grid_patches(CYCLIDE, us, vs, samples=33)
+    flat = flatten_edges(CYCLIDE, unique_edges(patches))
+    return patches, flat, unfold(patches, flat)
+
+
+@pytest.fixture(scope="module")
+def cyclide_balanced():
+    us, vs = _curvature_balanced_lines(16, 14)
+    patches = iso_grid_patches(CYCLIDE, us, vs, samples=33)
+    flat = flatten_edges(CYCLIDE, unique_edges(patches))
+    return patches, flat, unfold(patches, flat)
+
+
+def _figures(quads):
+    return (f"E_Ang ave {quads.e_ang_ave_deg:.3f} deg, max {quads.e_ang_max_deg:.3f} deg, "
+            f"E_Area {quads.e_area_pct:.3f} % (sum |dA| {quads.e_area_abs_pct:.3f} %), "
+            f"Newton {quads.newton_iterations_ave:.2f} it, unfold {quads.time_ms:.2f} ms")
+
+
+def test_cyclide_uniform_grid_figures(cyclide_uniform):
+    """16 x 14 lines evenly spaced in Pratt's parameters. The average angle error is fixed by
+    Gauss-Bonnet (8 pi of total |K| over 224 patches and 4 corners = 1.6 deg) and matches the
+    paper; the maximum depends on where the net puts its lines and is larger here (4.7 deg
+    against 3.58) because this net is sparse where |K| is largest."""
+    patches, _, quads = cyclide_uniform
+    print("\ncyclide 16x14 uniform:", _figures(quads))
+    assert len(patches) == PAPER_CYCLIDE["patches"] and quads.ok
+    assert quads.e_ang_ave_deg <= PAPER_CYCLIDE["e_ang_ave_deg"] + 0.005   # paper rounds to 1.60
+    assert quads.e_area_pct <= PAPER_CYCLIDE["e_area_pct"]
+    assert quads.e_ang_max_deg <= 4.8                                       # regression bound
+
+
+def test_cyclide_balanced_grid_no_worse_than_paper(cyclide_balanced):
+    patches, _, quads = cyclide_balanced
+    print("\ncyclide 16x14 curvature-balanced:", _figures(quads))
+    assert len(patches) == PAPER_CYCLIDE["patches"] and quads.ok
+    assert quads.e_ang_ave_deg <= PAPER_CYCLIDE["e_ang_ave_deg"]
+    assert quads.e_ang_max_deg <= PAPER_CYCLIDE["e_ang_max_deg"]
+    assert quads.e_area_pct <= PAPER_CYCLIDE["e_area_pct"]
+
+
+def test_newton_converges_in_about_five_iterations(cyclide_uniform):
+    _, _, quads = cyclide_uniform
+    it = np.array([q.iterations for q in quads.quads])
+    assert it.max() <= 6 and 1 <= it.mean() <= 5
+    assert all(q.converged for q in quads.quads)
+
+
+def test_angle_sums_obey_gauss_bonnet(cyclide_uniform):
+    """sum(target - omega) over a patch = integral of K dA over it: the flattened edges carry the
+    geodesic curvature, the polygon the rest (independent quadrature of K from diffgeo)."""
+    patches, _, quads = cyclide_uniform
+    x, w = np.polynomial.legendre.leggauss(12)
+    for p, q in list(zip(patches, quads.quads))[::17]:
+        u0, u1 = p.edges[0][0].uv[0, 0], p.edges[0][0].uv[-1, 0]
+        v0, v1 = p.edges[1][0].uv[0, 1], p.edges[1][0].uv[-1, 1]
+        U, V = np.meshgrid(u0 + (x + 1) * (u1 - u0) / 2, v0 + (x + 1) * (v1 - v0) / 2, indexing="ij")
+        d = CYCLIDE.evaluate(U.ravel(), V.ravel(), order=2)
+        kda = (gaussian_curvature(d) * np.linalg.norm(np.cross(d.r_u, d.r_v), axis=1)).reshape(U.shape)
+        total_k = float(w @ kda @ w) * (u1 - u0) * (v1 - v0) / 4
+        assert (q.target - q.omega).sum() == pytest.approx(total_k, abs=1e-9)
+
+
+def test_outline_is_the_placed_edges(cyclide_uniform):
+    patches, flat, quads = cyclide_uniform
+    for p, q in list(zip(patches, quads.quads))[::29]:
+        assert np.allclose(q.outline[q.edge_starts[:-1]], q.corners, atol=1e-9)
+        # polyline area of the dense outline agrees with the exact area to discretisation error
+        assert _shoelace(q.outline) == pytest.approx(q.area_2d, rel=1e-3)
+        for k, (e, rev) in enumerate(p.edges):
+            seg = np.vstack([q.outline[q.edge_starts[k]:q.edge_starts[k + 1]], q.outline[q.edge_starts[k + 1] % len(q.outline)]])
+            src = flat.curve(e.id)
+            assert _congruent(src[::-1] if rev else src, seg) < 1e-9
+
+
+def test_offset_edges_unfold(cyclide_uniform):
+    """Quads of the offset t = 2 mm (paper 5.1) come from the same patches; every edge changes
+    length with the offset and the unfolding still converges."""
+    patches, flat, _ = cyclide_uniform
+    flat_t = flatten_edges(CYCLIDE, unique_edges(patches), offset=2.0)
+    quads_t = unfold(patches, flat_t)
+    assert quads_t.ok and flat_t.offset == 2.0
+    assert np.all(np.abs(flat_t.length - flat.length) > 1e-3)
