@@ -5,6 +5,7 @@ frame. Every file is written atomically (temporary file, then rename).
 """
 from __future__ import annotations
 
+import io
 import pathlib
 from typing import Sequence
 
@@ -20,9 +21,16 @@ from .sheets import atomic_open, write_dxf, write_svg
 EXTENSIONS = {"hpgl": ".hpgl", "camm_gl": ".hpgl", "gpgl": ".gpgl", "gcode": ".gcode"}
 
 
-def toolpath_of(sheet: Sheet, *, time_limit_s: float = 2.0) -> Toolpath:
-    """The ordered toolpath of a sheet, labels drawn with the single-stroke font."""
-    return sheet_toolpath(sheet, text_strokes=label_strokes, time_limit_s=time_limit_s)
+def toolpath_of(sheet: Sheet, profile: MachineProfile | None = None, *,
+                time_limit_s: float = 2.0) -> Toolpath:
+    """The ordered toolpath of a sheet, labels drawn with the single-stroke font; travel
+    starts at the machine's origin corner when a profile is given, else at the sheet's (0, 0)."""
+    start = (0.0, 0.0)
+    if profile is not None:
+        corner = {"bottom_left": (0.0, 0.0), "top_left": (0.0, sheet.height),
+                  "bottom_right": (sheet.width, 0.0), "top_right": (sheet.width, sheet.height)}
+        start = corner[profile.bed.origin]
+    return sheet_toolpath(sheet, text_strokes=label_strokes, start=start, time_limit_s=time_limit_s)
 
 
 def sheet_stem(index: int) -> str:
@@ -42,12 +50,10 @@ def write_sheet_files(sheet_toolpath: Toolpath, profile: MachineProfile,
     machine_path = folder / f"{stem}{ext}"
     # render the machine file first: a path outside the bed raises before any file exists
     if profile.dialect == "gpgl":
-        import io
         buf_b = io.BytesIO()
         write_gpgl(buf_b, sheet_toolpath, profile)
         machine_data: bytes | str = buf_b.getvalue()
     else:
-        import io
         buf = io.StringIO()
         (write_gcode if profile.dialect == "gcode" else write_hpgl)(buf, sheet_toolpath, profile)
         machine_data = buf.getvalue()
@@ -75,5 +81,5 @@ def write_job_files(sheets: Sequence[Sheet], profile: MachineProfile,
     """Toolpaths and files of every sheet of a job; returns every path written."""
     paths: list[pathlib.Path] = []
     for sheet in sheets:
-        paths += write_sheet_files(toolpath_of(sheet), profile, out_dir, sheet.index + 1)
+        paths += write_sheet_files(toolpath_of(sheet, profile), profile, out_dir, sheet.index + 1)
     return paths

@@ -154,6 +154,7 @@ class GrblLink:
         self.status: Status | None = None
         self.status_time = 0.0
         self.last_rx = time.monotonic()
+        self.last_poll = -1e9
         self.noise = 0                 # reply lines that were not GRBL's
 
     # -- bytes
@@ -164,6 +165,15 @@ class GrblLink:
 
     def realtime(self, byte: bytes) -> None:
         self.transport.write(byte, self.timeouts.write_s)
+
+    def poll_status(self) -> float:
+        """Send `?` unless one went less than STATUS_PERIOD_S ago; returns seconds to the next."""
+        wait = self.last_poll + STATUS_PERIOD_S - time.monotonic()
+        if wait <= 0:
+            self.realtime(STATUS)
+            self.last_poll = time.monotonic()
+            return STATUS_PERIOD_S
+        return wait
 
     def replies(self, timeout: float) -> list[Reply]:
         data = self.transport.read(timeout)
@@ -218,16 +228,14 @@ class GrblLink:
                             f"{timeout or self.timeouts.reply_s:.0f} s")
 
     def query_status(self, timeout: float = 2.0) -> Status:
+        """A fresh status report (asked again if GRBL drops a `?`, as during a reset)."""
         self.status = None
-        self.realtime(STATUS)
-        deadline, next_ask = time.monotonic() + timeout, time.monotonic() + STATUS_PERIOD_S
+        deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            self.replies(0.05)
+            wait = self.poll_status()
+            self.replies(min(wait, 0.05))
             if self.status is not None:
                 return self.status
-            if time.monotonic() >= next_ask:       # GRBL may drop a `?` (during a reset)
-                self.realtime(STATUS)
-                next_ask += STATUS_PERIOD_S
         raise DeviceTimeout(f"{self.transport.name}: no status report from GRBL within {timeout:.1f} s "
                             f"(wrong port or baud rate, or not a GRBL controller?)")
 
@@ -496,18 +504,15 @@ class GrblStreamer:
     # -- main loop
     def run(self) -> StreamResult:
         t0 = time.monotonic()
-        nxt, next_poll = 0, 0.0
+        nxt = 0
         try:
             while nxt < len(self.items) or self._inflight:
                 try:
                     if self.stop is not None and self.stop.requested:
                         self._interrupted()
                     nxt = self._fill(nxt)
-                    now = time.monotonic()
-                    if now >= next_poll:
-                        self.link.realtime(STATUS)
-                        next_poll = now + STATUS_PERIOD_S
-                    for reply in self.link.replies(max(0.0, min(next_poll - now, 0.05))):
+                    wait = self.link.poll_status()
+                    for reply in self.link.replies(min(wait, 0.05)):
                         self._on_reply(reply)
                     self._watchdog()
                 except KeyboardInterrupt:
@@ -614,7 +619,6 @@ class GrblStreamer:
         if status.state == "Alarm":
             self._fault("alarm", None, None)
         self.on_progress(len(self.result.acked), self.total, status)
-        time.sleep(STATUS_PERIOD_S)
         return False
 
     # -- stopping
@@ -644,11 +648,8 @@ class GrblStreamer:
             held_at = time.monotonic()
             deadline = held_at + self.link.timeouts.hold_s
             while time.monotonic() < deadline:
-                self.link.realtime(STATUS)
-                poll_end = time.monotonic() + STATUS_PERIOD_S
-                while time.monotonic() < poll_end:
-                    for reply in self.link.replies(0.02):
-                        self._on_reply(reply)
+                for reply in self.link.replies(min(self.link.poll_status(), 0.02)):
+                    self._on_reply(reply)
                 st = self.link.status
                 if st is not None and self.link.status_time > held_at and st.stopped():
                     status = st

@@ -15,6 +15,9 @@ round-off. With `offset=t` the same (u, v) curves are flattened on the offset su
 r + t n (paper 5.1: lines of curvature of offsets correspond), whose derivatives need n_u,
 n_v (second derivatives of r) and n_uu, n_uv, n_vv (third derivatives).
 
+Surfaces with an atlas (`charts()`, `chart_quality`, `inverse`: the ellipsoid) flatten each edge
+in the chart that is most regular along it, so edges near a pole of the given chart stay exact.
+
 Angle conventions stored per edge: `phi[:, 0]`, `phi[:, 1]` are the signed angles from the
 chord direction to the curve's tangent at its start and end (counter-clockwise positive).
 A patch that runs the edge counter-clockwise sees the paper's delta (eq. 3, positive when the
@@ -46,6 +49,7 @@ class Tolerances:
     min_gap: float = 0.25            # samples closer than this * median spacing are dropped
     degenerate_chord: float = 1e-9   # |chord| / length below this: a closed or folded edge
     split_newton_tol: float = 1e-15  # relative arc-length tolerance of `split_edge`
+    chart_quality: float = 0.5       # atlas surfaces: change chart where chart_quality is below
 
 
 TOL = Tolerances()
@@ -70,10 +74,6 @@ def _gauss_tables(q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------- offset surface
 
-def _cross(a, b):
-    return np.cross(a, b)
-
-
 def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
@@ -87,12 +87,12 @@ def offset_derivatives(der: Derivatives, t: float) -> Derivatives:
     if der.r_uuu is None:
         raise ValueError("offset_derivatives needs derivatives of order 3")
     ru, rv, ruu, ruv, rvv = der.r_u, der.r_v, der.r_uu, der.r_uv, der.r_vv
-    N = _cross(ru, rv)
-    Nu = _cross(ruu, rv) + _cross(ru, ruv)
-    Nv = _cross(ruv, rv) + _cross(ru, rvv)
-    Nuu = _cross(der.r_uuu, rv) + 2.0 * _cross(ruu, ruv) + _cross(ru, der.r_uuv)
-    Nuv = _cross(der.r_uuv, rv) + _cross(ruu, rvv) + _cross(ru, der.r_uvv)
-    Nvv = _cross(der.r_uvv, rv) + 2.0 * _cross(ruv, rvv) + _cross(ru, der.r_vvv)
+    N = np.cross(ru, rv)
+    Nu = np.cross(ruu, rv) + np.cross(ru, ruv)
+    Nv = np.cross(ruv, rv) + np.cross(ru, rvv)
+    Nuu = np.cross(der.r_uuu, rv) + 2.0 * np.cross(ruu, ruv) + np.cross(ru, der.r_uuv)
+    Nuv = np.cross(der.r_uuv, rv) + np.cross(ruu, rvv) + np.cross(ru, der.r_uvv)
+    Nvv = np.cross(der.r_uvv, rv) + 2.0 * np.cross(ruv, rvv) + np.cross(ru, der.r_vvv)
     w = np.linalg.norm(N, axis=1)[:, None]
     n = N / w
     wu, wv = _dot(n, Nu)[:, None], _dot(n, Nv)[:, None]
@@ -126,7 +126,7 @@ def _unwrap(surface: Surface, uv: np.ndarray) -> np.ndarray:
     return uv
 
 
-def _clean(pts: np.ndarray, uv: np.ndarray, min_gap: float) -> np.ndarray:
+def _clean(pts: np.ndarray, min_gap: float) -> np.ndarray:
     """Indices of the samples to keep: both ends, and interior samples not crowding a neighbour.
 
     A tracer cut at a crossing leaves a tiny last step; interpolating through it would make the
@@ -169,7 +169,7 @@ def _fit_edges(surface: Surface, edges: Sequence[Edge], tol: Tolerances) -> list
     for e, uv, m in zip(edges, uvs, sizes):
         pts = pts_all[start:start + m]
         start += m
-        kept = _clean(pts, uv, tol.min_gap)
+        kept = _clean(pts, tol.min_gap)
         if len(kept) < 2:
             raise GeometryError(f"edge {e.id}: fewer than two distinct samples")
         uv_k, pts_k = uv[kept], pts[kept]
@@ -201,6 +201,7 @@ class FlatEdges:
     tangents_3d (E, 2, 3), normals_3d (E, 2, 3): unit tangent (in the edge's direction) and the
         surface normal at the start and end, for corner angles.
     offset: the offset distance t in mm the edges were flattened on.
+    points_complex (K,): derived, x + i y of `points`.
     """
     ids: np.ndarray
     length: np.ndarray
@@ -219,6 +220,10 @@ class FlatEdges:
 
     def __post_init__(self):
         object.__setattr__(self, "_index", {int(i): k for k, i in enumerate(self.ids)})
+        order = np.argsort(self.ids, kind="stable")
+        object.__setattr__(self, "_order", order)
+        object.__setattr__(self, "_sorted", self.ids[order])
+        object.__setattr__(self, "points_complex", self.points[:, 0] + 1j * self.points[:, 1])
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -230,7 +235,13 @@ class FlatEdges:
             raise GeometryError(f"edge {edge_id} was not flattened") from None
 
     def rows(self, edge_ids) -> np.ndarray:
-        return np.array([self.row(i) for i in edge_ids], dtype=int)
+        """Rows (k,) of many edge ids at once; GeometryError names any id not flattened."""
+        ids = np.asarray(edge_ids, dtype=int).reshape(-1)
+        pos = np.clip(np.searchsorted(self._sorted, ids), 0, len(self._sorted) - 1)
+        missing = self._sorted[pos] != ids
+        if np.any(missing):
+            raise GeometryError(f"edges {sorted(set(ids[missing].tolist()))[:10]} were not flattened")
+        return self._order[pos]
 
     def curve(self, edge_id: int) -> np.ndarray:
         """(k, 2) planar samples of one edge, starting at the origin."""
@@ -246,7 +257,7 @@ class FlatEdges:
         """
         ph = self.phi[rows]
         rev = np.asarray(reversed_, bool)
-        start = np.where(rev, ph[:, 1], -ph[:, 0])
+        start = np.where(rev, -ph[:, 1], -ph[:, 0])
         end = np.where(rev, ph[:, 0], ph[:, 1])
         return np.stack([start, end], -1)
 
@@ -269,6 +280,73 @@ def flatten_edges(surface: Surface, edges: Sequence[Edge], offset: float = 0.0, 
     if len(np.unique(ids)) != len(ids):
         raise ValueError("flatten_edges: edge ids must be unique (use patch_types.unique_edges)")
     offset = float(offset)
+    groups = _chart_groups(surface, edges, tol)
+    if len(groups) == 1 and groups[0][0] is surface:
+        return _flatten_on(surface, edges, offset, tol)
+    parts = [(_flatten_on(chart, [e for _, e in members], offset, tol), [k for k, _ in members])
+             for chart, members in groups]
+    return _merge(parts, len(edges), offset)
+
+
+def _chart_groups(surface: Surface, edges: list[Edge], tol: Tolerances):
+    """[(chart, [(index, edge in that chart's parameters), ...]), ...].
+
+    A surface with an atlas (`charts()`, `chart_quality`, `inverse`: the ellipsoid) flattens each
+    edge in the chart whose worst `chart_quality` along it is best, so an edge near a pole of the
+    given parameterisation is still fitted in a regular chart. Other surfaces: one group.
+    """
+    if not (hasattr(surface, "charts") and hasattr(surface, "chart_quality")):
+        return [(surface, list(enumerate(edges)))]
+    charts = [surface] + list(surface.charts())
+    members: list[list] = [[] for _ in charts]
+    for k, e in enumerate(edges):
+        q0 = float(np.min(surface.chart_quality(e.uv[:, 0], e.uv[:, 1])))
+        if q0 >= tol.chart_quality:
+            members[0].append((k, e))
+            continue
+        xyz = surface.points(e.uv[:, 0], e.uv[:, 1])
+        best, best_q, best_uv = 0, q0, e.uv
+        for c, chart in enumerate(charts[1:], start=1):
+            u, v = chart.inverse(xyz)
+            qc = float(np.min(chart.chart_quality(u, v)))
+            if qc > best_q:
+                best, best_q, best_uv = c, qc, np.column_stack([u, v])
+        if best:
+            n0 = unit_normal(surface.evaluate(e.uv[:1, 0], e.uv[:1, 1], order=1))
+            n1 = unit_normal(charts[best].evaluate(best_uv[:1, 0], best_uv[:1, 1], order=1))
+            if not float(np.sum(n0 * n1)) > 0:
+                raise GeometryError(f"chart {charts[best]!r} has the opposite normal of {surface!r}")
+            e = Edge(id=e.id, uv=best_uv, kind=e.kind, split_of=e.split_of)
+        members[best].append((k, e))
+    return [(charts[c], m) for c, m in enumerate(members) if m]
+
+
+def _merge(parts, n: int, offset: float) -> FlatEdges:
+    """One FlatEdges from per-chart parts [(FlatEdges, original indices)], in the original order."""
+    where = [None] * n
+    for pi, (f, idx) in enumerate(parts):
+        for r, k in enumerate(idx):
+            where[k] = (pi, r)
+    cat = lambda name: np.concatenate([getattr(parts[pi][0], name)[r:r + 1] for pi, r in where])  # noqa: E731
+    pts, arc, head, kept, starts = [], [], [], [], [0]
+    for pi, r in where:
+        f = parts[pi][0]
+        a, b = f.starts[r], f.starts[r + 1]
+        pts.append(f.points[a:b])
+        arc.append(f.arclength[a:b])
+        head.append(f.heading[a:b])
+        kept.append(f.kept[r])
+        starts.append(starts[-1] + b - a)
+    return FlatEdges(ids=cat("ids"), length=cat("length"), chord=cat("chord"), phi=cat("phi"),
+                     segment_area=cat("segment_area"), turning=cat("turning"),
+                     points=np.concatenate(pts), arclength=np.concatenate(arc),
+                     heading=np.concatenate(head), starts=np.array(starts), kept=tuple(kept),
+                     tangents_3d=cat("tangents_3d"), normals_3d=cat("normals_3d"), offset=offset)
+
+
+def _flatten_on(surface: Surface, edges: list[Edge], offset: float, tol: Tolerances) -> FlatEdges:
+    """flatten_edges for edges given in the parameters of `surface` itself."""
+    ids = np.array([e.id for e in edges], dtype=int)
     q = tol.nodes_per_interval
     xg, wg, smat = _gauss_tables(q)
     fits = _fit_edges(surface, edges, tol)
@@ -392,12 +470,13 @@ def split_edge(surface: Surface, edge: Edge, ids: tuple[int, int], *, tol: Toler
     The halves carry `ids`, the parent's kind and `split_of=edge.id`; the patch builder uses
     these two objects in BOTH patches that share the curve (target angle pi at the split).
     """
-    fit = _fit_edges(surface, [edge], tol)[0]
+    [(chart, [(_, edge_c)])] = _chart_groups(surface, [edge], tol)
+    fit = _fit_edges(chart, [edge_c], tol)[0]
     xg, wg, _ = _gauss_tables(tol.nodes_per_interval)
 
     def speed(tt: np.ndarray) -> np.ndarray:
         uv, d = fit.spline(tt), fit.spline(tt, 1)
-        der = surface.evaluate(uv[:, 0], uv[:, 1], order=1)
+        der = chart.evaluate(uv[:, 0], uv[:, 1], order=1)
         return np.linalg.norm(der.r_u * d[:, :1] + der.r_v * d[:, 1:], axis=1)
 
     def arc(a: float, b: float) -> float:
@@ -415,7 +494,11 @@ def split_edge(surface: Surface, edge: Edge, ids: tuple[int, int], *, tol: Toler
         if abs(step) <= tol.split_newton_tol * fit.t[-1]:
             break
     mid = fit.spline(np.array([tm]))[0]
-    uv = fit.uv
+    uv = _unwrap(surface, edge.uv)[fit.kept]
+    if chart is not surface:  # back to the caller's parameters, next to its neighbour sample
+        mu, mv = surface.inverse(chart.points(mid[:1], mid[1:]))
+        ref = uv[int(np.clip(np.searchsorted(fit.t, tm), 1, len(uv) - 1))]
+        mid = _unwrap(surface, np.vstack([ref, [mu[0], mv[0]]]))[1]
     # drop samples that would crowd the new end point
     spacing = np.median(np.diff(fit.t))
     left = uv[fit.t < tm - tol.min_gap * spacing]

@@ -307,6 +307,30 @@ def _item(key: str, part: Part, rotations: Sequence[float] | None) -> _Item:
     return _Item(key, part, shape, centre, float(abs(part.area)), rot)
 
 
+def _sheet_rotations(part: Part, width: float, height: float,
+                     rotations: Sequence[float] | None) -> tuple[float, ...] | None:
+    """The allowed rotations at which `part` fits on a sheet: spyrrow only knows the strip's
+    height, so a turn that fits the height but not the sheet's length must be ruled out.
+    None (free) stays None when the part fits at every angle."""
+    if rotations is None:
+        import shapely
+        hull = np.asarray(shapely.Polygon(part.outline).convex_hull.exterior.coords)
+        diameter = float(np.max(np.linalg.norm(hull[:, None, :] - hull[None, :, :], axis=2)))
+        if diameter <= min(width, height) + TOL.layout_mm:
+            return None
+        candidates = np.arange(0.0, 360.0, 1.0)
+    else:
+        candidates = np.asarray(list(rotations) or [0.0], dtype=float)
+    ok = []
+    for a in candidates:
+        w, h = np.ptp(rotate_translate(part.outline, float(a), 0.0, 0.0), axis=0)
+        if w <= width + TOL.layout_mm and h <= height + TOL.layout_mm:
+            ok.append(float(a))
+    if not ok:       # a diagonal fit between the 1-degree steps: the checked angle itself
+        ok = [fitting_rotation(part.outline, width, height, rotations)]
+    return tuple(ok)
+
+
 @dataclass
 class _Layout:
     items: list[_Item]
@@ -329,7 +353,10 @@ class _Solver:
         return self.deadline - time.perf_counter()
 
     def solve(self, items: list[_Item], seconds: float) -> _Layout:
-        import spyrrow
+        try:
+            import spyrrow
+        except ImportError:      # a soft dependency: only nesting needs it
+            raise NestingError("nesting needs the spyrrow package (pip install 'spyrrow>=0.10')") from None
         self.calls += 1
         sp_items = [spyrrow.Item(it.key, it.shape, demand=1,
                                  allowed_orientations=None if it.rotations is None else list(it.rotations))
@@ -502,7 +529,8 @@ def nest(parts: Sequence[Part], *, sheet_size: tuple[float, float], margin_mm: f
         pieces.extend(split_to_fit(p, width, height, allowed_rotations_deg))
     if not pieces:
         return []
-    items = [_item(f"{k}", p, allowed_rotations_deg) for k, p in enumerate(pieces)]
+    items = [_item(f"{k}", p, _sheet_rotations(p, width, height, allowed_rotations_deg))
+             for k, p in enumerate(pieces)]
     solver = _Solver(strip_height=height + 2 * gap, gap=gap, seed=seed,
                      deadline=t0 + time_budget_s, max_evaluations=max_evaluations, workers=num_workers)
     layouts = _pack(items, width=width, height=height, gap=gap, solver=solver)

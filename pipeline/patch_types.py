@@ -88,6 +88,7 @@ class Patch:
     edges: ((Edge, reversed), ...); `reversed` True when the patch runs the edge from its last
     sample to its first. corner_targets: (N,) radians, corner k = start of edge k.
     area_3d_mm2: surface area of the patch. sides: sides as traced (2 for a split lemon patch).
+    edge_ids (N,) int and edge_reversed (N,) bool are derived (read-only) for vectorised stages.
     """
     id: int
     edges: tuple[tuple[Edge, bool], ...]
@@ -116,6 +117,12 @@ class Patch:
         object.__setattr__(self, "area_3d_mm2", area)
         object.__setattr__(self, "id", int(self.id))
         object.__setattr__(self, "sides", len(edges) if self.sides == -1 else int(self.sides))
+        ids = np.array([e.id for e, _ in edges], dtype=int)
+        rev = np.array([r for _, r in edges], dtype=bool)
+        ids.setflags(write=False)
+        rev.setflags(write=False)
+        object.__setattr__(self, "edge_ids", ids)
+        object.__setattr__(self, "edge_reversed", rev)
 
     @property
     def n(self) -> int:
@@ -197,7 +204,6 @@ def iso_grid_patches(surface: Surface, us: Sequence[float], vs: Sequence[float],
     if np.any(np.diff(uk) <= 0) or np.any(np.diff(vk) <= 0):
         raise ValueError("us and vs must be increasing (within one period for periodic directions)")
     nu, nv = len(uk) - 1, len(vk) - 1          # cells
-    lu, lv = len(us), len(vs)                  # distinct line values
     s = np.linspace(0.0, 1.0, samples)
     # horizontal edges (v = vk[j], u from uk[i] to uk[i+1]); rows j = 0..nv (nv+1 rows unless periodic)
     rows_v = nv if pv else nv + 1

@@ -10,8 +10,8 @@ N-sided (boundaries, umbilics), concave ones included.
 
 Method
 ------
-1. Lines. Each line of the net is a dense polyline with a fractional sample index sigma as its
-   parameter. Geometry near a point is done in a local chart: on a surface with an atlas
+1. Lines. Each line of the net is a dense polyline; its parameter s is the cumulative 3D
+   chord length of its samples (robust to uneven spacing, e.g. a short last step at a boundary). Geometry near a point is done in a local chart: on a surface with an atlas
    (`surface.charts()` whose charts have `inverse(xyz)`, the ellipsoid) the chart with the best
    `chart_quality` at that point, the coordinates coming from the 3D samples (so the pole and
    seam jumps of a line's own uv never matter); elsewhere the surface's own (u, v), unwrapped
@@ -79,11 +79,11 @@ class Tolerances:
     boundary_snap: float = 1e-6       # line end within this * domain size of a side lies on it
     candidate_slack: float = 1e-3     # chord parameters accepted this far outside [0, 1]
     candidate_gap: float = 0.5        # chord gap / chord length above this: not a crossing
-    newton_tol: float = 1e-12         # crossing refinement stops at |step| < this (index units)
+    newton_tol: float = 1e-12         # crossing refinement stops at |step| < this * spacing
     newton_iterations: int = 40
     residual: float = 1e-9            # refined crossing: the two curves this close (* model size)
     merge: float = 1e-7               # crossings of one pair closer than this (* model size): one
-    sample_margin: float = 0.02       # samples this close to a vertex (index units) are dropped
+    sample_margin: float = 0.05       # samples this close to a vertex (* line spacing): dropped
     boundary_samples_min: int = 9     # samples of a boundary edge, at least
     area_inner_nodes: int = 12        # Gauss nodes of F(u, v) = int f ds (Green's theorem)
     area_side_nodes: int = 3          # Gauss nodes per polygon side
@@ -211,27 +211,28 @@ class _Atlas:
         return np.column_stack([u, v])
 
 
-# ---------------------------------------------------------------- cubic interpolation in sigma
+# ---------------------------------------------------------------- lines and their interpolants
 
-def _basis_coefficients() -> tuple[np.ndarray, np.ndarray]:
-    """Power coefficients (4, 4) of the cubic Lagrange basis on nodes 0..3 and of its derivative."""
-    from numpy.polynomial import polynomial as P
-    c = np.zeros((4, 4))
-    for k in range(4):
-        roots = [j for j in range(4) if j != k]
-        poly = P.polyfromroots(roots)
-        c[k] = poly / P.polyval(k, poly)
-    dc = np.zeros((4, 4))
-    dc[:, :3] = c[:, 1:] * np.arange(1, 4)
-    return c, dc
-
-
-_LAG, _DLAG = _basis_coefficients()
+def _lagrange(nodes: np.ndarray, x: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weights (m,) of the Lagrange interpolant on `nodes` at x, and of its derivative."""
+    h = nodes[-1] - nodes[0]
+    t = (nodes - nodes[0]) / h          # scaled to [0, 1] for conditioning
+    y = (x - nodes[0]) / h
+    m = len(t)
+    w = np.empty(m)
+    dw = np.empty(m)
+    for k in range(m):
+        fac = [y - t[j] for j in range(m) if j != k]
+        den = math.prod(t[k] - t[j] for j in range(m) if j != k)
+        w[k] = math.prod(fac) / den
+        dw[k] = sum(math.prod(fac[:q] + fac[q + 1:]) for q in range(len(fac))) / den
+    return w, dw / h
 
 
 @dataclass
 class _Line:
-    """A line of the net as the builder uses it."""
+    """A line of the net as the builder uses it. Its parameter s is the cumulative 3D chord
+    length of the samples (mm), periodic with period `total` on closed lines."""
     index: int
     family: str
     closed: bool
@@ -239,38 +240,70 @@ class _Line:
     uv: np.ndarray           # (n, 2) own parameters
     local: list[np.ndarray]  # per chart (n, 2) raw chart coordinates
     ends: list = field(default_factory=lambda: [None, None])   # boundary (loop, p) of each end
+    arc: np.ndarray | None = None           # (n,) s at the samples
+    total: float = 0.0                      # s at the end (closed: including the closing chord)
+
+    def set_arc(self) -> None:
+        pts = np.vstack([self.xyz, self.xyz[:1]]) if self.closed else self.xyz
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        self.arc, self.total = cum[:self.n], float(cum[-1])
 
     @property
     def n(self) -> int:
         return len(self.xyz)
 
-    def window(self, sigma: float) -> tuple[np.ndarray, float]:
-        """Indices of the 4 (or fewer) samples around sigma and sigma's local coordinate."""
-        n = self.n
-        m = min(4, n)
-        if self.closed:
-            w = math.floor(sigma) - 1
-            return np.arange(w, w + 4) % n, sigma - w
-        w = int(np.clip(math.floor(sigma) - 1, 0, n - m))
-        return np.arange(w, w + m), sigma - w
+    @property
+    def spacing(self) -> float:
+        """Mean chord length between samples (mm)."""
+        return self.total / max(self.n - (0 if self.closed else 1), 1)
 
-    def local_eval(self, atlas: _Atlas, k: int, sigma: float, ref) -> tuple[np.ndarray, np.ndarray]:
-        """Point and d/d sigma (each (2,)) of the interpolant in chart k near ref."""
-        idx, x = self.window(sigma)
+    def segment(self, s: float) -> int:
+        """Index k of the segment [arc[k], arc[k + 1]] holding s (k = n - 1: the closing chord)."""
+        k = int(np.searchsorted(self.arc, s, side="right")) - 1
+        return int(np.clip(k, 0, self.n - 1 if self.closed else self.n - 2))
+
+    def _next_arc(self, k: int) -> float:
+        return self.total if (self.closed and k == self.n - 1) else float(self.arc[k + 1])
+
+    def at_segment(self, k: int, frac: float) -> float:
+        """s at the fraction frac of segment k."""
+        return float(self.arc[k] + frac * (self._next_arc(k) - self.arc[k]))
+
+    def window(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (m,) of the 4 (or fewer) samples around s and their parameters (unwrapped)."""
+        n, k = self.n, self.segment(s)
+        if self.closed:
+            j = np.arange(k - 1, k + 3)
+            return j % n, self.arc[j % n] + self.total * np.floor_divide(j, n)
+        m = min(4, n)
+        w = int(np.clip(k - 1, 0, n - m))
+        return np.arange(w, w + m), self.arc[w:w + m]
+
+    def local_eval(self, atlas: _Atlas, k: int, s: float, ref) -> tuple[np.ndarray, np.ndarray]:
+        """Point and d/ds (each (2,)) of the interpolant in chart k near ref; s wrapped/clamped."""
+        s = self.clamp(s)
+        idx, nodes = self.window(s)
         pts = atlas.near(k, self.local[k][idx], ref)
         if len(idx) < 4:  # too few samples for a cubic: the chord
-            i = int(np.clip(math.floor(x), 0, len(idx) - 2))
-            d = pts[i + 1] - pts[i]
-            return pts[i] + (x - i) * d, d
-        powers = x ** np.arange(4)
-        return (_LAG @ powers) @ pts, (_DLAG @ powers) @ pts
+            i = int(np.clip(np.searchsorted(nodes, s, side="right") - 1, 0, len(idx) - 2))
+            d = (pts[i + 1] - pts[i]) / (nodes[i + 1] - nodes[i])
+            return pts[i] + (s - nodes[i]) * d, d
+        w, dw = _lagrange(nodes, s)
+        return w @ pts, dw @ pts
 
-    def wrap_sigma(self, sigma: float) -> float:
-        return sigma % self.n if self.closed else sigma
+    def clamp(self, s: float) -> float:
+        """Closed: wrapped into [0, total); open: clamped to [0, total]."""
+        return s % self.total if self.closed else min(max(s, 0.0), self.total)
 
-    def clamp_sigma(self, sigma: float) -> float:
-        """Closed: wrapped into [0, n); open: clamped to the samples [0, n - 1]."""
-        return sigma % self.n if self.closed else min(max(sigma, 0.0), self.n - 1.0)
+    def distance(self, a: float, b: float) -> float:
+        """|a - b| along the line (the shorter way round on closed lines)."""
+        d = abs(a - b)
+        return min(d, self.total - d) if self.closed else d
+
+    def nearest_sample(self, s: float) -> int:
+        s = self.clamp(s)
+        k = self.segment(s)
+        return (k + 1) % self.n if s - self.arc[k] > 0.5 * (self._next_arc(k) - self.arc[k]) else k
 
 
 def _prepare_lines(net, surface: Surface, atlas: _Atlas, scale: float, tol: Tolerances) -> list[_Line]:
@@ -293,7 +326,9 @@ def _prepare_lines(net, surface: Surface, atlas: _Atlas, scale: float, tol: Tole
         family = str(ln.family)
         if family not in ("max", "min"):
             raise GeometryError(f"net line {i}: family must be 'max' or 'min', got {family!r}")
-        lines.append(_Line(index=i, family=family, closed=closed, xyz=xyz, uv=uv, local=[]))
+        ln = _Line(index=i, family=family, closed=closed, xyz=xyz, uv=uv, local=[])
+        ln.set_arc()
+        lines.append(ln)
     return lines
 
 
@@ -376,7 +411,7 @@ class _Vertex:
     chart: int
     local: np.ndarray            # (2,) in the chart
     uv: np.ndarray               # (2,) own parameters
-    on: dict                     # line index -> sigma
+    on: dict                     # line index -> s (mm along the line)
     loop: tuple | None = None    # (loop index, p) for boundary vertices
     active: bool = True
 
@@ -398,7 +433,7 @@ def _segments(lines: list[_Line], fam: str):
 
 
 def _candidates(lines: list[_Line], tol: Tolerances):
-    """(i, si, j, sj) approximate crossings: max line i at sigma si, min line j at sigma sj."""
+    """(i, si, j, sj) approximate crossings: max line i at s = si, min line j at s = sj."""
     sa, sb = _segments(lines, "max"), _segments(lines, "min")
     if sa is None or sb is None:
         return []
@@ -426,15 +461,16 @@ def _candidates(lines: list[_Line], tol: Tolerances):
     ok &= gap <= tol.candidate_gap * np.minimum(ha[p], hb[q])
     out = []
     for m in np.flatnonzero(ok):
-        out.append((int(ai[p[m]]), float(ak[p[m]] + np.clip(s[m], 0, 1)),
-                    int(bi[q[m]]), float(bk[q[m]] + np.clip(t[m], 0, 1))))
+        i, j = int(ai[p[m]]), int(bi[q[m]])
+        out.append((i, lines[i].at_segment(int(ak[p[m]]), float(np.clip(s[m], 0, 1))),
+                    j, lines[j].at_segment(int(bk[q[m]]), float(np.clip(t[m], 0, 1)))))
     return out
 
 
-def _best_chart(atlas: _Atlas, line: _Line, sigma: float) -> int:
-    i = int(round(sigma)) % line.n
+def _best_chart(atlas: _Atlas, line: _Line, s: float) -> int:
     if atlas.n == 1:
         return 0
+    i = line.nearest_sample(s)
     q = [atlas.quality(k, line.local[k][i])[0] for k in range(atlas.n)]
     return int(np.argmax(q))
 
@@ -442,43 +478,40 @@ def _best_chart(atlas: _Atlas, line: _Line, sigma: float) -> int:
 def _refine(atlas: _Atlas, li: _Line, si: float, lj: _Line, sj: float, scale: float, tol: Tolerances):
     """Newton on c_i(si) = c_j(sj) in the best local chart; (si, sj, chart, local uv) or None."""
     k = _best_chart(atlas, li, si)
-    ref = li.local[k][int(round(si)) % li.n]
+    ref = li.local[k][li.nearest_sample(si)]
+    hi, hj = li.spacing, lj.spacing
     for _ in range(tol.newton_iterations):
         ci, di = li.local_eval(atlas, k, si, ref)
         cj, dj = lj.local_eval(atlas, k, sj, ref)
-        jac = np.column_stack([di, -dj])
         try:
-            step = np.linalg.solve(jac, cj - ci)
+            step = np.linalg.solve(np.column_stack([di, -dj]), cj - ci)
         except np.linalg.LinAlgError:
             return None
-        step = np.clip(step, -1.0, 1.0)
-        si, sj = li.clamp_sigma(si + step[0]), lj.clamp_sigma(sj + step[1])
-        if np.max(np.abs(step)) < tol.newton_tol:
+        step = np.clip(step, [-hi, -hj], [hi, hj])     # at most one sample spacing per step
+        si, sj = li.clamp(si + step[0]), lj.clamp(sj + step[1])
+        if abs(step[0]) < tol.newton_tol * hi and abs(step[1]) < tol.newton_tol * hj:
             break
     ci, _ = li.local_eval(atlas, k, si, ref)
     cj, _ = lj.local_eval(atlas, k, sj, ref)
-    pi_, pj = atlas.charts[k].points(ci[:1], ci[1:]), atlas.charts[k].points(cj[:1], cj[1:])
-    if np.linalg.norm(pi_ - pj) > tol.residual * scale:
+    both = atlas.charts[k].points(np.array([ci[0], cj[0]]), np.array([ci[1], cj[1]]))
+    if np.linalg.norm(both[0] - both[1]) > tol.residual * scale:
         return None
     return si, sj, k, 0.5 * (ci + cj)
-
-
-def _sigma_close(ln: _Line, a: float, b: float, eps: float) -> bool:
-    d = abs(a - b)
-    if ln.closed:
-        d = min(d, ln.n - d)
-    return d < eps
 
 
 def _crossings(atlas: _Atlas, lines: list[_Line], scale: float, tol: Tolerances) -> list[_Vertex]:
     found: dict[tuple[int, int], list[_Vertex]] = {}
     for i, si, j, sj in _candidates(lines, tol):
+        same = found.setdefault((i, j), [])
+        # a crossing at (or next to) a shared sample is found from up to four segment pairs
+        if any(lines[i].distance(v.on[i], si) < 2 * lines[i].spacing and
+               lines[j].distance(v.on[j], sj) < 2 * lines[j].spacing for v in same):
+            continue
         res = _refine(atlas, lines[i], si, lines[j], sj, scale, tol)
         if res is None:
             continue
         si, sj, k, loc = res
         xyz = atlas.charts[k].points(loc[:1], loc[1:])[0]
-        same = found.setdefault((i, j), [])
         if any(np.linalg.norm(v.xyz - xyz) <= tol.merge * scale for v in same):
             continue
         uv = atlas.own_uv(xyz[None], k, loc[None])[0]
@@ -497,7 +530,7 @@ class _GEdge:
     uv: np.ndarray
     xyz: np.ndarray
     line: int | None = None       # net line index for line edges
-    sa: float = 0.0               # sigma (line edges) or loop parameter p at a and b
+    sa: float = 0.0               # s (line edges) or loop parameter p at a and b
     sb: float = 0.0
     loop: int | None = None
 
@@ -513,10 +546,12 @@ def _unwrap_own(surface: Surface, uv: np.ndarray) -> np.ndarray:
 
 def _line_piece(surface: Surface, ln: _Line, sa: float, sb: float, va: _Vertex, vb: _Vertex,
                 margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Samples (uv, xyz) of a line from sigma sa to sb > sa (sb may pass n on closed lines)."""
-    ks = np.arange(math.floor(sa) + 1, math.ceil(sb))
-    ks = ks[(ks > sa + margin) & (ks < sb - margin)]
-    idx = ks % ln.n
+    """Samples (uv, xyz) of a line from s = sa to sb > sa (sb may pass `total` on closed lines);
+    samples closer than margin * spacing to either end are left out (the ends are exact)."""
+    j = np.arange(2 * ln.n if ln.closed else ln.n)
+    t = ln.arc[j % ln.n] + (ln.total * (j // ln.n) if ln.closed else 0.0)
+    gap = margin * ln.spacing
+    idx = j[(t > sa + gap) & (t < sb - gap)] % ln.n
     uv = np.vstack([va.uv, ln.uv[idx], vb.uv])
     xyz = np.vstack([va.xyz, ln.xyz[idx], vb.xyz])
     return _unwrap_own(surface, uv), xyz
@@ -552,16 +587,24 @@ def _trim(lines: list[_Line], verts: list[_Vertex]) -> None:
                 changed = True
 
 
-def _tangent_3d(atlas: _Atlas, k: int, local: np.ndarray, d_local: np.ndarray) -> np.ndarray:
-    der = atlas.derivs(k, local)
-    t = der.r_u[0] * d_local[0] + der.r_v[0] * d_local[1]
+def _frames(atlas: _Atlas, verts: list[_Vertex], which) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """{vertex: (r_u, r_v, unit normal)} in each vertex's own chart, one evaluation per chart."""
+    out = {}
+    which = list(which)
+    for k in range(atlas.n):
+        vs = [vi for vi in which if verts[vi].chart == k]
+        if not vs:
+            continue
+        der = atlas.derivs(k, np.array([verts[vi].local for vi in vs]))
+        nrm = np.cross(der.r_u, der.r_v)
+        nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+        for m, vi in enumerate(vs):
+            out[vi] = (der.r_u[m], der.r_v[m], nrm[m])
+    return out
+
+
+def _unit(t: np.ndarray) -> np.ndarray:
     return t / np.linalg.norm(t)
-
-
-def _normal(atlas: _Atlas, k: int, local: np.ndarray) -> np.ndarray:
-    der = atlas.derivs(k, local)
-    n = np.cross(der.r_u[0], der.r_v[0])
-    return n / np.linalg.norm(n)
 
 
 # ---------------------------------------------------------------- areas
@@ -621,309 +664,342 @@ def build_patches(surface: Surface, net, *, tol: Tolerances = TOL, strict: bool 
     net: has `lines`, each with `family` ("max" | "min"), `closed` (bool), `uv` (n, 2) and
     `xyz` (n, 3) (mm; computed from uv when absent). Closed lines may or may not repeat their
     first sample at the end; open lines end on the domain boundary or dangle.
-    strict: raise GeometryError when the graph fails its checks (Euler characteristic, a face
-    that is not a disk, an edge not shared by two patches); False records them in `warnings`.
+    strict: raise GeometryError when the graph fails its checks (Euler characteristic, the
+    outside of the boundary mixed with interior edges, an edge not shared by two patches);
+    False records them in `warnings` (faces that are no disks still fail at the areas).
     Returns `Patches`; ids are 0..F-1 in the order faces were traced.
     """
-    atlas = _Atlas(surface)
-    warnings: list[str] = []
-    raw = [np.asarray(ln.xyz if getattr(ln, "xyz", None) is not None else
-                      surface.points(np.asarray(ln.uv)[:, 0], np.asarray(ln.uv)[:, 1]), float)
-           for ln in net.lines]
-    if not raw:
-        raise GeometryError("the net has no lines")
-    allp = np.concatenate([r.reshape(-1, 3) for r in raw])
-    scale = float(np.linalg.norm(allp.max(0) - allp.min(0))) or 1.0
-    lines = _prepare_lines(net, surface, atlas, scale, tol)
-    loops, chi_expected = _boundary_loops(surface, atlas.closed_atlas)
+    return _Builder(surface, net, tol, strict).run()
 
-    # line ends on the boundary (snapped exactly onto it)
-    for ln in lines:
-        if ln.closed:
-            continue
-        for e, i in ((0, 0), (1, ln.n - 1)):
-            hit = _snap_to_boundary(ln.uv[i], loops, surface, tol) if loops else None
-            if hit is not None:
-                li, p, uv = hit
-                ln.uv[i] = uv
-                ln.xyz[i] = surface.points(uv[:1], uv[1:])[0]
-                ln.ends[e] = (li, p)
-    for ln in lines:
-        ln.local = [atlas.coords(k, ln.xyz, ln.uv) for k in range(atlas.n)]
 
-    verts = _crossings(atlas, lines, scale, tol)
-    by_index = {ln.index: ln for ln in lines}
-    # boundary vertices: line ends, corners (merged when they coincide)
-    bverts: dict[tuple[int, float], int] = {}
+class _Builder:
+    """The state of one `build_patches` call; one method per step of the module docstring."""
 
-    def boundary_vertex(li: int, p: float, kind: str) -> int:
-        for (l2, p2), vi in bverts.items():
-            if l2 == li and min(abs(p2 - p), loops[li].length - abs(p2 - p)) < tol.boundary_snap:
-                return vi
-        uv = _unwrap_own(surface, loops[li].point(p))[0]
-        xyz = surface.points(uv[:1], uv[1:])[0]
-        verts.append(_Vertex(kind, xyz, 0, uv.copy(), uv.copy(), {}, loop=(li, p)))
-        bverts[(li, p)] = len(verts) - 1
-        return len(verts) - 1
+    def __init__(self, surface: Surface, net, tol: Tolerances, strict: bool):
+        self.surface, self.tol, self.strict = surface, tol, strict
+        self.atlas = _Atlas(surface)
+        self.warnings: list[str] = []
+        if not list(net.lines):
+            raise GeometryError("the net has no lines")
+        raw = [np.asarray(ln.xyz if getattr(ln, "xyz", None) is not None else
+                          surface.points(np.asarray(ln.uv)[:, 0], np.asarray(ln.uv)[:, 1]), float)
+               for ln in net.lines]
+        allp = np.concatenate([r.reshape(-1, 3) for r in raw])
+        self.scale = float(np.linalg.norm(allp.max(0) - allp.min(0))) or 1.0
+        self.lines = _prepare_lines(net, surface, self.atlas, self.scale, tol)
+        self.by_index = {ln.index: ln for ln in self.lines}
+        self.loops, self.chi_expected = _boundary_loops(surface, self.atlas.closed_atlas)
+        self.verts: list[_Vertex] = []
+        self.on_line: dict[int, list[int]] = {}
+        self.on_loop: dict[int, list[int]] = {}
+        self.dropped: list[int] = []
 
-    for li, loop in enumerate(loops):
-        if loop.corners:
-            for s in range(loop.length):
-                boundary_vertex(li, float(s), "corner")
-    for ln in lines:
-        for e, sigma in ((0, 0.0), (1, float(ln.n - 1))):
-            if ln.ends[e] is not None:
-                vi = boundary_vertex(ln.ends[e][0], ln.ends[e][1], "end")
-                verts[vi].on[ln.index] = sigma
-
-    _trim(lines, verts)
-    on_line: dict[int, list[int]] = {ln.index: [] for ln in lines}
-    for vi, v in enumerate(verts):
-        if v.active:
-            for li in v.on:
-                on_line[li].append(vi)
-    dropped = []
-    for ln in lines:
-        if len(on_line[ln.index]) < (1 if ln.closed else 2):
-            dropped.append(ln.index)
-            warnings.append(f"line {ln.index} ({ln.family}, {'closed' if ln.closed else 'open'}) "
-                            "bounds no patch (fewer than two vertices after trimming): left out")
-    # a closed line with a single vertex: split its loop edge in the middle
-    for ln in lines:
-        if ln.closed and len(on_line[ln.index]) == 1:
-            v0 = verts[on_line[ln.index][0]]
-            s = ln.wrap_sigma(v0.on[ln.index] + ln.n / 2)
-            k = _best_chart(atlas, ln, s)
-            loc, _ = ln.local_eval(atlas, k, s, ln.local[k][int(round(s)) % ln.n])
-            xyz = atlas.charts[k].points(loc[:1], loc[1:])[0]
-            verts.append(_Vertex("split", xyz, k, loc, atlas.own_uv(xyz[None], k, loc[None])[0],
-                                 {ln.index: s}))
-            on_line[ln.index].append(len(verts) - 1)
-    # boundary loops without any vertex get one (cylinder ends), single-vertex loops a second
-    on_loop: dict[int, list[int]] = {li: [] for li in range(len(loops))}
-    for vi, v in enumerate(verts):
-        if v.active and v.loop is not None:
-            on_loop[v.loop[0]].append(vi)
-    for li, loop in enumerate(loops):
-        while len(on_loop[li]) < 2:
-            p0 = verts[on_loop[li][0]].loop[1] + loop.length / 2 if on_loop[li] else 0.0
-            p0 = p0 % loop.length
-            vi = boundary_vertex(li, p0, "split")
-            verts[vi].active = True
-            on_loop[li].append(vi)
-
-    # edges
-    gedges: list[_GEdge] = []
-    spacing = float(np.median(np.concatenate([np.linalg.norm(np.diff(ln.xyz, axis=0), axis=1)
-                                              for ln in lines])))
-    for ln in lines:
-        vs = sorted(on_line[ln.index], key=lambda vi: verts[vi].on[ln.index])
-        if ln.closed:
-            if not vs:
-                continue
-            pairs = list(zip(vs, vs[1:] + vs[:1]))
-        else:
-            pairs = list(zip(vs[:-1], vs[1:]))
-        for a, b in pairs:
-            sa, sb = verts[a].on[ln.index], verts[b].on[ln.index]
-            if ln.closed and sb <= sa:
-                sb += ln.n
-            uv, xyz = _line_piece(surface, ln, sa, sb, verts[a], verts[b], tol.sample_margin)
-            gedges.append(_GEdge(a, b, ln.family, uv, xyz, line=ln.index, sa=sa, sb=sb))
-    for li, loop in enumerate(loops):
-        vs = sorted(on_loop[li], key=lambda vi: verts[vi].loop[1])
-        for a, b in zip(vs, vs[1:] + vs[:1]):
-            pa, pb = verts[a].loop[1], verts[b].loop[1]
-            if pb <= pa:
-                pb += loop.length
-            probe = loop.point(np.linspace(pa, pb, 33))
-            probe = _unwrap_own(surface, probe)
-            length = float(np.linalg.norm(np.diff(surface.points(probe[:, 0], probe[:, 1]), axis=0),
-                                          axis=1).sum())
-            m = int(np.clip(math.ceil(length / spacing) + 1, tol.boundary_samples_min, 4000))
-            uv = _unwrap_own(surface, loop.point(np.linspace(pa, pb, m)))
-            uv[0], uv[-1] = verts[a].uv, verts[b].uv
-            uv = _unwrap_own(surface, uv)
-            xyz = surface.points(uv[:, 0], uv[:, 1])
-            gedges.append(_GEdge(a, b, "boundary", uv, xyz, sa=pa, sb=pb, loop=li))
-
-    used = sorted({e.a for e in gedges} | {e.b for e in gedges})
-    nv_graph, ne_graph = len(used), len(gedges)
-
-    # half-edges: 2 e (a -> b), 2 e + 1 (b -> a); tangents at their origins
-    n_half = 2 * len(gedges)
-    origin = np.empty(n_half, int)
-    tang = np.empty((n_half, 3))
-    for e, g in enumerate(gedges):
-        origin[2 * e], origin[2 * e + 1] = g.a, g.b
-        if g.line is not None:
-            ln = by_index[g.line]
-            for h, vi, s, sign in ((2 * e, g.a, g.sa, 1.0), (2 * e + 1, g.b, g.sb, -1.0)):
-                v = verts[vi]
-                _, d = ln.local_eval(atlas, v.chart, ln.wrap_sigma(s), v.local)
-                tang[h] = sign * _tangent_3d(atlas, v.chart, v.local, d)
-        else:
-            loop = loops[g.loop]
-            d = loop.direction(g.sa)
-            for h, vi, sign in ((2 * e, g.a, 1.0), (2 * e + 1, g.b, -1.0)):
-                v = verts[vi]
-                # at a corner vertex: the side this edge runs along (chart 0 = the surface)
-                tang[h] = sign * _tangent_3d(atlas, 0, v.uv, d)
-    rot: dict[int, list[int]] = {}
-    ang = np.empty(n_half)
-    for vi in used:
-        hs = np.flatnonzero(origin == vi)
-        v = verts[vi]
-        nrm = _normal(atlas, v.chart, v.local)
-        e1 = tang[hs[0]] - nrm * (tang[hs[0]] @ nrm)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(nrm, e1)
-        a = np.mod(np.arctan2(tang[hs] @ e2, tang[hs] @ e1), TWO_PI)
-        ang[hs] = a
-        rot[vi] = [int(h) for h in hs[np.argsort(a, kind="stable")]]
-    pos = np.empty(n_half, int)
-    for vi, hs in rot.items():
-        for k, h in enumerate(hs):
-            pos[h] = k
-
-    def dest(h: int) -> int:
-        return origin[h ^ 1]
-
-    def next_half(h: int) -> int:
-        t = h ^ 1
-        hs = rot[dest(h)]
-        return hs[(pos[t] - 1) % len(hs)]
-
-    def ccw_next(h: int) -> int:
-        hs = rot[origin[h]]
-        return hs[(pos[h] + 1) % len(hs)]
-
-    seen = np.zeros(n_half, bool)
-    faces: list[list[int]] = []
-    exterior: list[list[int]] = []
-    for h0 in range(n_half):
-        if seen[h0]:
-            continue
-        cyc, h = [], h0
-        while not seen[h]:
-            seen[h] = True
-            cyc.append(h)
-            h = next_half(h)
-        if h != h0:
-            raise GeometryError("face tracing did not close (inconsistent rotation system)")
-        outer = [gedges[x >> 1].kind == "boundary" and (x & 1) == 1 for x in cyc]
-        if any(outer):
-            if not all(outer):
-                msg = ("a face mixes the outside of the boundary with interior edges: lines "
-                       "cross the boundary or the boundary orientation is inconsistent")
-                if strict:
-                    raise GeometryError(msg)
-                warnings.append(msg)
-            exterior.append(cyc)
-        else:
-            faces.append(cyc)
-
-    euler = nv_graph - ne_graph + len(faces)
-    if euler != chi_expected:
-        msg = (f"Euler characteristic V - E + F = {nv_graph} - {ne_graph} + {len(faces)} = {euler}, "
-               f"expected {chi_expected}: some face is not a disk (a line crossing no line of "
-               "the other family around a handle, or lines crossing the boundary)")
-        if strict:
+    def fail(self, msg: str) -> None:
+        if self.strict:
             raise GeometryError(msg)
-        warnings.append(msg)
+        self.warnings.append(msg)
 
-    # per face: samples, corners, targets
-    faces_xyz, faces_uv = [], []
-    corner_info = []
-    for cyc in faces:
-        pxyz, puv, tgt, meas, cxyz = [], [], [], [], []
-        for k, h in enumerate(cyc):
-            g = gedges[h >> 1]
-            rev = bool(h & 1)
-            xyz = g.xyz[::-1] if rev else g.xyz
-            uv = g.uv[::-1] if rev else g.uv
-            pxyz.append(xyz[:-1])
-            puv.append(uv[:-1])
-            vi = origin[h]
-            v = verts[vi]
+    # -- steps 1-3: line ends, crossings, boundary vertices
+    def snap_ends(self) -> None:
+        """Open line ends on the boundary are moved exactly onto it (step 3)."""
+        for ln in self.lines:
+            if ln.closed or not self.loops:
+                continue
+            for e, i in ((0, 0), (1, ln.n - 1)):
+                hit = _snap_to_boundary(ln.uv[i], self.loops, self.surface, self.tol)
+                if hit is not None:
+                    li, p, uv = hit
+                    ln.uv[i] = uv
+                    ln.xyz[i] = self.surface.points(uv[:1], uv[1:])[0]
+                    ln.ends[e] = (li, p)
+            ln.set_arc()
+        for ln in self.lines:
+            ln.local = [self.atlas.coords(k, ln.xyz, ln.uv) for k in range(self.atlas.n)]
+
+    def boundary_vertex(self, li: int, p: float, kind: str) -> int:
+        """Index of the vertex at loop parameter p (made when new; coinciding ones are one)."""
+        length = self.loops[li].length
+        for vi, v in enumerate(self.verts):
+            if v.loop is not None and v.loop[0] == li:
+                d = abs(v.loop[1] - p)
+                if min(d, length - d) < self.tol.boundary_snap:
+                    return vi
+        uv = _unwrap_own(self.surface, self.loops[li].point(p))[0]
+        xyz = self.surface.points(uv[:1], uv[1:])[0]
+        self.verts.append(_Vertex(kind, xyz, 0, uv.copy(), uv.copy(), {}, loop=(li, p)))
+        return len(self.verts) - 1
+
+    def make_vertices(self) -> None:
+        self.verts = _crossings(self.atlas, self.lines, self.scale, self.tol)
+        for li, loop in enumerate(self.loops):
+            if loop.corners:
+                for s in range(loop.length):
+                    self.boundary_vertex(li, float(s), "corner")
+        for ln in self.lines:
+            for e, s in ((0, 0.0), (1, ln.total)):
+                if ln.ends[e] is not None:
+                    vi = self.boundary_vertex(ln.ends[e][0], ln.ends[e][1], "end")
+                    self.verts[vi].on[ln.index] = s
+
+    # -- step 4: trimming, and the extra vertices loops need
+    def trim(self) -> None:
+        _trim(self.lines, self.verts)
+        self.on_line = {ln.index: [] for ln in self.lines}
+        for vi, v in enumerate(self.verts):
+            if v.active:
+                for li in v.on:
+                    self.on_line[li].append(vi)
+        for ln in self.lines:
+            if len(self.on_line[ln.index]) < (1 if ln.closed else 2):
+                self.dropped.append(ln.index)
+                self.warnings.append(
+                    f"line {ln.index} ({ln.family}, {'closed' if ln.closed else 'open'}) bounds no "
+                    "patch (fewer than two vertices after trimming): left out")
+
+    def split_loops(self) -> None:
+        """A closed line or boundary loop with one vertex gets a second one opposite (target pi)."""
+        atlas = self.atlas
+        for ln in self.lines:
+            if ln.closed and len(self.on_line[ln.index]) == 1:
+                v0 = self.verts[self.on_line[ln.index][0]]
+                s = ln.clamp(v0.on[ln.index] + ln.total / 2)
+                k = _best_chart(atlas, ln, s)
+                loc, _ = ln.local_eval(atlas, k, s, ln.local[k][ln.nearest_sample(s)])
+                xyz = atlas.charts[k].points(loc[:1], loc[1:])[0]
+                self.verts.append(_Vertex("split", xyz, k, loc, atlas.own_uv(xyz[None], k, loc[None])[0],
+                                          {ln.index: s}))
+                self.on_line[ln.index].append(len(self.verts) - 1)
+        self.on_loop = {li: [] for li in range(len(self.loops))}
+        for vi, v in enumerate(self.verts):
+            if v.active and v.loop is not None:
+                self.on_loop[v.loop[0]].append(vi)
+        for li, loop in enumerate(self.loops):
+            while len(self.on_loop[li]) < 2:      # cylinder ends may have none at all
+                vs = self.on_loop[li]
+                p0 = (self.verts[vs[0]].loop[1] + loop.length / 2) % loop.length if vs else 0.0
+                vi = self.boundary_vertex(li, p0, "split")
+                self.verts[vi].active = True
+                self.on_loop[li].append(vi)
+
+    # -- step 5: edges, rotation system, faces
+    def make_edges(self) -> list[_GEdge]:
+        surface, verts, tol = self.surface, self.verts, self.tol
+        gedges: list[_GEdge] = []
+        spacing = float(np.median(np.concatenate(
+            [np.linalg.norm(np.diff(ln.xyz, axis=0), axis=1) for ln in self.lines])))
+        for ln in self.lines:
+            vs = sorted(self.on_line[ln.index], key=lambda vi: verts[vi].on[ln.index])
+            if ln.closed:
+                pairs = list(zip(vs, vs[1:] + vs[:1])) if vs else []
+            else:
+                pairs = list(zip(vs[:-1], vs[1:]))
+            for a, b in pairs:
+                sa, sb = verts[a].on[ln.index], verts[b].on[ln.index]
+                if ln.closed and sb <= sa:
+                    sb += ln.total
+                uv, xyz = _line_piece(surface, ln, sa, sb, verts[a], verts[b], tol.sample_margin)
+                gedges.append(_GEdge(a, b, ln.family, uv, xyz, line=ln.index, sa=sa, sb=sb))
+        for li, loop in enumerate(self.loops):
+            vs = sorted(self.on_loop[li], key=lambda vi: verts[vi].loop[1])
+            for a, b in zip(vs, vs[1:] + vs[:1]):
+                pa, pb = verts[a].loop[1], verts[b].loop[1]
+                if pb <= pa:
+                    pb += loop.length
+                probe = _unwrap_own(surface, loop.point(np.linspace(pa, pb, 33)))
+                length = float(np.linalg.norm(np.diff(surface.points(probe[:, 0], probe[:, 1]), axis=0),
+                                              axis=1).sum())
+                m = int(np.clip(math.ceil(length / spacing) + 1, tol.boundary_samples_min, 4000))
+                uv = _unwrap_own(surface, loop.point(np.linspace(pa, pb, m)))
+                uv[0], uv[-1] = verts[a].uv, verts[b].uv
+                uv = _unwrap_own(surface, uv)
+                gedges.append(_GEdge(a, b, "boundary", uv, surface.points(uv[:, 0], uv[:, 1]),
+                                     sa=pa, sb=pb, loop=li))
+        return gedges
+
+    def half_edge_tangents(self, gedges: list[_GEdge]):
+        """Origins (H,), unit 3D tangents (H, 3) of the half-edges 2e (a -> b), 2e + 1 (b -> a),
+        and the frames (r_u, r_v, normal) of their vertices."""
+        atlas, verts = self.atlas, self.verts
+        origin = np.empty(2 * len(gedges), int)
+        tang = np.empty((2 * len(gedges), 3))
+        frames = _frames(atlas, verts, {g.a for g in gedges} | {g.b for g in gedges})
+        for e, g in enumerate(gedges):
+            origin[2 * e], origin[2 * e + 1] = g.a, g.b
+            if g.line is not None:
+                ln = self.by_index[g.line]
+                for h, vi, s, sign in ((2 * e, g.a, g.sa, 1.0), (2 * e + 1, g.b, g.sb, -1.0)):
+                    v = verts[vi]
+                    _, d = ln.local_eval(atlas, v.chart, s, v.local)
+                    ru, rv, _ = frames[vi]
+                    tang[h] = sign * _unit(ru * d[0] + rv * d[1])
+            else:
+                d = self.loops[g.loop].direction(g.sa)   # the side this edge runs along
+                for h, vi, sign in ((2 * e, g.a, 1.0), (2 * e + 1, g.b, -1.0)):
+                    ru, rv, _ = frames[vi]                # boundary vertices: chart 0, the surface
+                    tang[h] = sign * _unit(ru * d[0] + rv * d[1])
+        return origin, tang, frames
+
+    def faces(self, gedges: list[_GEdge]):
+        """Rotation system and face tracing; (faces, origin, angle, ccw_next)."""
+        origin, tang, frames = self.half_edge_tangents(gedges)
+        n_half = len(origin)
+        rot: dict[int, np.ndarray] = {}
+        ang = np.empty(n_half)
+        pos = np.empty(n_half, int)
+        for vi in np.unique(origin):
+            hs = np.flatnonzero(origin == vi)
+            nrm = frames[int(vi)][2]
+            e1 = tang[hs[0]] - nrm * (tang[hs[0]] @ nrm)
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(nrm, e1)
+            ang[hs] = np.mod(np.arctan2(tang[hs] @ e2, tang[hs] @ e1), TWO_PI)
+            order = hs[np.argsort(ang[hs], kind="stable")]
+            rot[int(vi)] = order
+            pos[order] = np.arange(len(order))
+
+        def ccw_next(h: int) -> int:
+            hs = rot[origin[h]]
+            return int(hs[(pos[h] + 1) % len(hs)])
+
+        def next_half(h: int) -> int:
+            # the face on the left of h continues clockwise from h's twin at the end vertex
+            t = h ^ 1
+            hs = rot[origin[t]]
+            return int(hs[(pos[t] - 1) % len(hs)])
+
+        seen = np.zeros(n_half, bool)
+        faces: list[list[int]] = []
+        for h0 in range(n_half):
+            if seen[h0]:
+                continue
+            cyc, h = [], h0
+            while not seen[h]:
+                seen[h] = True
+                cyc.append(h)
+                h = next_half(h)
+            if h != h0:
+                raise GeometryError("face tracing did not close (inconsistent rotation system)")
+            outer = [gedges[x >> 1].kind == "boundary" and (x & 1) == 1 for x in cyc]
+            if any(outer):
+                if not all(outer):
+                    self.fail("a face mixes the outside of the boundary with interior edges: lines "
+                              "cross the boundary or the boundary orientation is inconsistent")
+                continue
+            faces.append(cyc)
+        return faces, origin, ang, ccw_next
+
+    # -- step 7: corners
+    def corners(self, cyc: list[int], origin, ang, ccw_next) -> tuple[list, list, list]:
+        """Targets, measured interior angles and positions of the corners of one face."""
+        tgt, meas, cxyz = [], [], []
+        for h in cyc:
+            v = self.verts[origin[h]]
             nxt = ccw_next(h)
             theta = TWO_PI if nxt == h else float(np.mod(ang[nxt] - ang[h], TWO_PI))
             if v.loop is not None:
                 target = theta                          # boundary: the true 3D angle (4.1)
             elif v.kind == "split":
                 target = PI
-            else:
-                q = int(np.clip(round(theta / HALF_PI), 1, 3))
-                target = q * HALF_PI
-                if abs(theta - target) > math.radians(tol.angle_warn_deg):
-                    warnings.append(f"corner at {np.round(v.xyz, 3).tolist()}: measured "
-                                    f"{math.degrees(theta):.1f} deg, target {math.degrees(target):.0f}")
+            else:                                       # two lines: a multiple of pi / 2
+                target = int(np.clip(round(theta / HALF_PI), 1, 3)) * HALF_PI
+                if abs(theta - target) > math.radians(self.tol.angle_warn_deg):
+                    self.warnings.append(f"corner at {np.round(v.xyz, 3).tolist()}: measured "
+                                         f"{math.degrees(theta):.1f} deg, target "
+                                         f"{math.degrees(target):.0f} deg")
             tgt.append(target)
             meas.append(theta)
             cxyz.append(v.xyz)
-        faces_xyz.append(np.concatenate(pxyz))
-        # each edge's uv is continuous by itself; the loop is unwrapped per chart later
-        faces_uv.append(np.concatenate(puv))
-        corner_info.append((np.array(tgt), np.array(meas), np.array(cxyz)))
+        return tgt, meas, cxyz
 
-    areas = _face_areas(atlas, faces_xyz, faces_uv, tol)
-    if np.any(areas <= 0):
-        bad = np.flatnonzero(areas <= 0).tolist()
-        raise GeometryError(f"faces {bad[:10]} have non-positive area (clockwise in the chart)")
+    # -- the whole build
+    def run(self) -> Patches:
+        surface = self.surface
+        self.snap_ends()
+        self.make_vertices()
+        self.trim()
+        self.split_loops()
+        gedges = self.make_edges()
+        faces, origin, ang, ccw_next = self.faces(gedges)
+        nv = len({g.a for g in gedges} | {g.b for g in gedges})
+        ne = len(gedges)
+        if not faces:
+            raise GeometryError(f"the net gives no patch: no line crosses a line of the other family "
+                                f"({len(self.dropped)} of {len(self.lines)} lines bound nothing)")
+        euler = nv - ne + len(faces)
+        if euler != self.chi_expected:
+            self.fail(f"Euler characteristic V - E + F = {nv} - {ne} + {len(faces)} = {euler}, "
+                      f"expected {self.chi_expected}: some face is not a disk (e.g. a line crossing "
+                      "no line of the other family around a handle)")
 
-    # Edge objects (one per graph edge, shared by the two faces)
-    edge_obj = [Edge(id=e, uv=g.uv, kind=g.kind) for e, g in enumerate(gedges)]
-    face_edges = [[(edge_obj[h >> 1], bool(h & 1)) for h in cyc] for cyc in faces]
-    face_targets = [list(ci[0]) for ci in corner_info]
-    face_meas = [list(ci[1]) for ci in corner_info]
-    face_cxyz = [list(ci[2]) for ci in corner_info]
-    sides = [len(cyc) for cyc in faces]
+        # step 6: areas, from each face's boundary samples
+        faces_xyz, faces_uv, corner = [], [], []
+        for cyc in faces:
+            parts = [(gedges[h >> 1], bool(h & 1)) for h in cyc]
+            faces_xyz.append(np.concatenate([(g.xyz[::-1] if r else g.xyz)[:-1] for g, r in parts]))
+            faces_uv.append(np.concatenate([(g.uv[::-1] if r else g.uv)[:-1] for g, r in parts]))
+            corner.append(self.corners(cyc, origin, ang, ccw_next))
+        areas = _face_areas(self.atlas, faces_xyz, faces_uv, self.tol)
+        if np.any(areas <= 0):
+            bad = np.flatnonzero(areas <= 0).tolist()
+            raise GeometryError(f"faces {bad[:10]} have non-positive area (clockwise in the chart)")
 
-    # two-sided patches: split both curves at their arc-length middle (section 4.2)
+        edge_obj = [Edge(id=e, uv=g.uv, kind=g.kind) for e, g in enumerate(gedges)]
+        rows = [[(edge_obj[h >> 1], bool(h & 1), *c) for h, *c in zip(cyc, *corner[f])]
+                for f, cyc in enumerate(faces)]
+        sides = [len(cyc) for cyc in faces]
+        rows = _split_two_sided(surface, rows, sides, next_id=len(edge_obj))
+
+        patches = tuple(Patch(id=f, edges=tuple((r[0], r[1]) for r in row),
+                              corner_targets=np.array([r[2] for r in row]),
+                              area_3d_mm2=float(areas[f]), sides=sides[f])
+                        for f, row in enumerate(rows))
+        counts = Counter(sides)
+        if self.strict:
+            _check_sharing(patches, closed=not self.loops)
+        return Patches(patches=patches, vertices=nv, edges=ne, faces=len(faces), euler=euler,
+                       euler_expected=self.chi_expected,
+                       by_sides={str(k): counts[k] for k in sorted(counts)},
+                       area_3d_mm2=float(areas.sum()),
+                       corner_xyz=tuple(np.array([r[4] for r in row]) for row in rows),
+                       corner_angles=tuple(np.array([r[3] for r in row]) for row in rows),
+                       dropped_lines=tuple(self.dropped), warnings=tuple(self.warnings))
+
+
+def _split_two_sided(surface: Surface, rows: list[list[tuple]], sides: list[int], *, next_id: int):
+    """Split both curves of every two-sided face at their arc-length middle (section 4.2).
+
+    rows: per face, (Edge, reversed, target, measured angle, corner xyz) per corner. The halves
+    (`flatten.split_edge`, new ids from next_id) replace the parent in BOTH faces using it; the
+    split point is a corner with target pi (measured pi: the curve is smooth there).
+    """
+    if 2 not in sides:
+        return rows
     from .flatten import split_edge
-    next_id = len(edge_obj)
     halves: dict[int, tuple[Edge, Edge]] = {}
-    for f, fe in enumerate(face_edges):
-        if sides[f] != 2:
-            continue
-        for e, _ in fe:
+    for f, row in enumerate(rows):
+        if sides[f] == 2:
+            for e, *_ in row:
+                if e.id not in halves:
+                    halves[e.id] = split_edge(surface, e, (next_id, next_id + 1))
+                    next_id += 2
+    out = []
+    for row in rows:
+        new = []
+        for e, rev, target, theta, xyz in row:
             if e.id not in halves:
-                halves[e.id] = split_edge(surface, e, (next_id, next_id + 1))
-                next_id += 2
-    if halves:
-        for f in range(len(face_edges)):
-            new_e, new_t, new_m, new_x = [], [], [], []
-            for k, (e, rev) in enumerate(face_edges[f]):
-                if e.id in halves:
-                    a, b = halves[e.id]
-                    first, second = (b, a) if rev else (a, b)
-                    mid = a.uv[-1]
-                    new_e += [(first, rev), (second, rev)]
-                    new_t += [face_targets[f][k], PI]
-                    new_m += [face_meas[f][k], PI]
-                    new_x += [face_cxyz[f][k], surface.points(mid[:1], mid[1:])[0]]
-                else:
-                    new_e.append((e, rev))
-                    new_t.append(face_targets[f][k])
-                    new_m.append(face_meas[f][k])
-                    new_x.append(face_cxyz[f][k])
-            face_edges[f], face_targets[f], face_meas[f], face_cxyz[f] = new_e, new_t, new_m, new_x
-
-    patches = tuple(Patch(id=f, edges=tuple(face_edges[f]), corner_targets=np.array(face_targets[f]),
-                          area_3d_mm2=float(areas[f]), sides=sides[f]) for f in range(len(faces)))
-    counts = Counter(sides)
-    by_sides = {str(k): counts[k] for k in sorted(counts)}
-    if strict:
-        _check_sharing(patches, closed=not loops)
-    return Patches(patches=patches, vertices=nv_graph, edges=ne_graph, faces=len(faces), euler=euler,
-                   euler_expected=chi_expected, by_sides=by_sides, area_3d_mm2=float(areas.sum()),
-                   corner_xyz=tuple(np.array(x) for x in face_cxyz),
-                   corner_angles=tuple(np.array(m) for m in face_meas),
-                   dropped_lines=tuple(dropped), warnings=tuple(warnings))
+                new.append((e, rev, target, theta, xyz))
+                continue
+            a, b = halves[e.id]
+            mid = a.uv[-1]
+            first, second = (b, a) if rev else (a, b)
+            new.append((first, rev, target, theta, xyz))
+            new.append((second, rev, PI, PI, surface.points(mid[:1], mid[1:])[0]))
+        out.append(new)
+    return out
 
 
 def _check_sharing(patches: Sequence[Patch], *, closed: bool) -> None:
-    """Every edge used once in each direction (closed surface) / boundary edges once."""
+    """Every line edge used once in each direction, every boundary edge once."""
     uses: dict[int, list[bool]] = {}
     kinds: dict[int, str] = {}
     for p in patches:

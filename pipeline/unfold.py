@@ -87,8 +87,14 @@ class Quad:
 
 @dataclass(frozen=True, eq=False)
 class Quads:
-    """All unfolded patches and the model-wide figures (paper table 2).
+    """All unfolded patches, as flat arrays (P patches, M corners in all, K outline points), and
+    the model-wide figures (paper table 2). `quads` / `by_id` give per-patch `Quad` views.
 
+    ids, sides, iterations, converged (P,); area_2d, area_3d (P,) mm^2; reasons (P,) str|None.
+    corner_start (P+1,): patch k owns corners[corner_start[k]:corner_start[k+1]] (M, 2), and the
+        same rows of omega, target, angle_error_deg (M,).
+    outline (K, 2), outline_start (P+1,); edge_start (M,): start of each edge in the outline,
+        relative to its patch's outline.
     e_ang_ave_deg, e_ang_max_deg: over every corner of every converged patch.
     e_area_pct: |sum A2d - sum A3d| / sum A3d * 100 (the paper's E_Area);
     e_area_abs_pct: sum |A2d - A3d| / sum A3d * 100 (no cancellation between patches).
@@ -96,7 +102,21 @@ class Quads:
     newton_iterations_ave: over patches with N >= 4.
     failures: ((patch id, reason), ...); those patches are flagged and left out of the figures.
     """
-    quads: tuple[Quad, ...]
+    ids: np.ndarray
+    sides: np.ndarray
+    corner_start: np.ndarray
+    corners: np.ndarray
+    omega: np.ndarray
+    target: np.ndarray
+    angle_error_deg: np.ndarray
+    outline: np.ndarray
+    outline_start: np.ndarray
+    edge_start: np.ndarray
+    area_2d: np.ndarray
+    area_3d: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    reasons: tuple[str | None, ...]
     e_ang_ave_deg: float
     e_ang_max_deg: float
     e_area_pct: float
@@ -106,14 +126,35 @@ class Quads:
     newton_iterations_ave: float
     failures: tuple[tuple[int, str], ...]
 
-    def __post_init__(self):
-        object.__setattr__(self, "_index", {q.id: k for k, q in enumerate(self.quads)})
-
     def __len__(self) -> int:
-        return len(self.quads)
+        return len(self.ids)
+
+    def quad(self, k: int) -> Quad:
+        """The k-th patch (input order) as a `Quad` (views into the arrays)."""
+        a, b = self.corner_start[k], self.corner_start[k + 1]
+        o0, o1 = self.outline_start[k], self.outline_start[k + 1]
+        return Quad(id=int(self.ids[k]), sides=int(self.sides[k]), corners=self.corners[a:b],
+                    outline=self.outline[o0:o1], edge_starts=np.append(self.edge_start[a:b], o1 - o0),
+                    omega=self.omega[a:b], target=self.target[a:b], angle_error_deg=self.angle_error_deg[a:b],
+                    area_2d=float(self.area_2d[k]), area_3d=float(self.area_3d[k]),
+                    iterations=int(self.iterations[k]), converged=bool(self.converged[k]),
+                    reason=self.reasons[k])
+
+    @property
+    def quads(self) -> tuple[Quad, ...]:
+        """Every patch as a `Quad`, in input order (built on first use)."""
+        cached = self.__dict__.get("_quads")
+        if cached is None:
+            cached = tuple(self.quad(k) for k in range(len(self.ids)))
+            object.__setattr__(self, "_quads", cached)
+        return cached
 
     def by_id(self, patch_id: int) -> Quad:
-        return self.quads[self._index[int(patch_id)]]
+        index = self.__dict__.get("_index")
+        if index is None:
+            index = {int(i): k for k, i in enumerate(self.ids)}
+            object.__setattr__(self, "_index", index)
+        return self.quad(index[int(patch_id)])
 
     @property
     def ok(self) -> bool:
@@ -174,11 +215,17 @@ def quad_angles(theta0, a, b, c, d):
     return psi, dpsi, ddpsi, e
 
 
-def quad_f_ang(theta0, a, b, c, d, delta, target):
-    """F_ang (eq. 11), dF/dtheta0 (eq. 12) and d2F/dtheta0^2, each (P,); delta, target (P, 4)."""
+def _quad_eval(theta0, a, b, c, d, delta, target):
+    """(psi, dpsi, F, F', F'') at theta0."""
     psi, dpsi, ddpsi, _ = quad_angles(theta0, a, b, c, d)
     r = psi + delta - target
-    return ((r * r).sum(-1), 2.0 * (r * dpsi).sum(-1), 2.0 * (dpsi * dpsi + r * ddpsi).sum(-1))
+    return (psi, dpsi, (r * r).sum(-1), 2.0 * (r * dpsi).sum(-1),
+            2.0 * (dpsi * dpsi + r * ddpsi).sum(-1))
+
+
+def quad_f_ang(theta0, a, b, c, d, delta, target):
+    """F_ang (eq. 11), dF/dtheta0 (eq. 12) and d2F/dtheta0^2, each (P,); delta, target (P, 4)."""
+    return _quad_eval(theta0, a, b, c, d, delta, target)[2:]
 
 
 def _quad_feasible(a, b, c, d):
@@ -234,41 +281,55 @@ def solve_quads(a, b, c, d, delta, target, *, max_iterations: int = 30, toleranc
     active = ok.copy()
     iters = np.zeros(a.shape, int)
     done = np.zeros(a.shape, bool)
+    psi = np.zeros((len(a), 4))
+    f1 = np.zeros(len(a))
+    f2 = np.zeros(len(a))
     for _ in range(max_iterations):
         if not active.any():
             break
-        idx = np.flatnonzero(active)
-        xi = x[idx]
-        _, f1, f2 = quad_f_ang(xi, a[idx], b[idx], c[idx], d[idx], delta[idx], target[idx])
-        lo[idx] = np.where(f1 < 0, np.maximum(lo[idx], xi), lo[idx])
-        hi[idx] = np.where(f1 > 0, np.minimum(hi[idx], xi), hi[idx])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            newton = xi - f1 / f2
-        good = (f2 > 0) & np.isfinite(newton) & (newton >= lo[idx]) & (newton <= hi[idx])
-        xn = np.where(good, newton, 0.5 * (lo[idx] + hi[idx]))
-        xn = np.where(f1 == 0.0, xi, xn)
-        step = xn - xi
-        x[idx] = xn
-        iters[idx] += 1
-        fin = np.abs(step) <= tolerance
-        done[idx[fin]] = True
-        active[idx[fin]] = False
-    psi, _, _, _ = quad_angles(x, a, b, c, d)
-    _, f1, f2 = quad_f_ang(x, a, b, c, d, delta, target)
-    reasons: list[str | None] = [None] * len(a)
-    converged = np.zeros(a.shape, bool)
-    for k in range(len(a)):
-        if not ok[k]:
-            reasons[k] = (f"side lengths {a[k]:.6g}, {b[k]:.6g}, {c[k]:.6g}, {d[k]:.6g} mm admit "
-                          "no quadrilateral")
-        elif not done[k]:
-            reasons[k] = f"Newton did not converge in {max_iterations} iterations (|dF| = {abs(f1[k]):.3g})"
-        elif not f2[k] > 0:
-            reasons[k] = "stationary point is not a minimum of F_ang"
-        elif min(x[k] - lo0[k], hi0[k] - x[k]) < tol.boundary_hit:
-            reasons[k] = "minimum of F_ang on the boundary of the feasible interval (degenerate quad)"
+        if active.all():   # the usual first iterations: no gathering
+            idx, xi, args = slice(None), x, (a, b, c, d, delta, target)
         else:
-            converged[k] = True
+            idx = np.flatnonzero(active)
+            xi = x[idx]
+            args = (a[idx], b[idx], c[idx], d[idx], delta[idx], target[idx])
+        psi_i, dpsi_i, _, f1_i, f2_i = _quad_eval(xi, *args)
+        lo_i = np.where(f1_i < 0, np.maximum(lo[idx], xi), lo[idx])
+        hi_i = np.where(f1_i > 0, np.minimum(hi[idx], xi), hi[idx])
+        lo[idx], hi[idx] = lo_i, hi_i
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = xi - f1_i / f2_i
+        good = (f2_i > 0) & np.isfinite(newton) & (newton >= lo_i) & (newton <= hi_i)
+        xn = np.where(good, newton, 0.5 * (lo_i + hi_i))
+        xn = np.where(f1_i == 0.0, xi, xn)
+        step = xn - xi
+        fin = np.abs(step) <= tolerance
+        x[idx] = xn
+        # angles at the new point: for the final step (|step| <= tolerance) this first-order
+        # update is exact to O(step^2) and spares one more evaluation
+        psi[idx] = psi_i + dpsi_i * step[:, None]
+        f1[idx], f2[idx] = f1_i, f2_i
+        iters[idx] += 1
+        done[idx] |= fin
+        active[idx] &= ~fin
+    if not done.all():
+        rest = ~done
+        psi[rest], _, _, f1[rest], f2[rest] = _quad_eval(x[rest], a[rest], b[rest], c[rest], d[rest],
+                                                         delta[rest], target[rest])
+    # every failure gets its reason; the first that applies wins
+    at_end = np.minimum(x - lo0, hi0 - x) < tol.boundary_hit
+    checks = [(~ok, "side lengths admit no quadrilateral (longest diagonal range empty)"),
+              (~done, f"Newton did not converge in {max_iterations} iterations"),
+              (~(f2 > 0), "stationary point is not a minimum of F_ang"),
+              (at_end, "minimum of F_ang on the boundary of the feasible interval (degenerate quad)")]
+    converged = ~np.logical_or.reduce([m for m, _ in checks])
+    reasons: list[str | None] = [None] * len(a)
+    for k in np.flatnonzero(~converged):
+        reasons[k] = next(text for m, text in checks if m[k])
+        if not ok[k]:
+            reasons[k] = f"side lengths {a[k]:.6g}, {b[k]:.6g}, {c[k]:.6g}, {d[k]:.6g} mm admit no quadrilateral"
+        elif not done[k]:
+            reasons[k] += f" (|dF| = {abs(f1[k]):.3g})"
     return x, psi, iters, converged, reasons
 
 
@@ -562,8 +623,8 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
         raise ValueError("unfold needs at least one patch")
     # one row per edge occurrence, patch by patch
     n_of = np.array([p.n for p in patches])
-    occ_edge = flat.rows([e.id for p in patches for e, _ in p.edges])
-    occ_rev = np.array([r for p in patches for _, r in p.edges], dtype=bool)
+    occ_edge = flat.rows(np.concatenate([p.edge_ids for p in patches]))
+    occ_rev = np.concatenate([p.edge_reversed for p in patches])
     occ_start = np.concatenate([[0], np.cumsum(n_of)])
     targets = np.concatenate([p.corner_targets for p in patches])
     side = np.linalg.norm(flat.chord[occ_edge], axis=1)  # chord lengths, kept exactly
@@ -591,7 +652,6 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
             psi, ok = triangle_angles(s)
             it = np.zeros(len(members), int)
             rs = [None if o else "chord lengths violate the triangle inequality" for o in ok]
-            roll = np.zeros(len(members), int)
         else:
             # relabel: the largest estimated polygon angle at V1 (quads) / V_(N-1) (fans)
             want = 1 if N == 4 else N - 1
@@ -608,13 +668,11 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
             psi = np.empty_like(psi_r)
             psi[rows, gather] = psi_r
         V, gap = polygon_from_angles(psi, s)
-        perim = s.sum(1)
-        for j, k in enumerate(members):
-            iters[k] = it[j]
-            if rs[j] is None and not gap[j] <= tol.closure * perim[j]:
-                rs[j] = f"polygon does not close (gap {gap[j]:.3g} mm)"
-            reasons[k] = rs[j]
-            conv[k] = rs[j] is None
+        ok = np.array([r is None for r in rs]) & (gap <= tol.closure * s.sum(1))
+        iters[members] = it
+        conv[members] = ok
+        for j in np.flatnonzero(~ok):
+            reasons[members[j]] = rs[j] or f"polygon does not close (gap {gap[j]:.3g} mm)"
         psi_occ[cols] = psi
         corners_occ[cols] = V
     solve_ms = (time.perf_counter() - t_solve) * 1e3
@@ -622,20 +680,23 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     # curved outlines: each edge rotated onto its polygon side (vectorised over all points)
     nxt = np.arange(len(occ_edge)) + 1
     nxt[occ_start[1:] - 1] = occ_start[:-1]
-    side_vec = corners_occ[nxt] - corners_occ
-    chord_t = np.where(occ_rev[:, None], -flat.chord[occ_edge], flat.chord[occ_edge])
-    rot = np.arctan2(side_vec[:, 1], side_vec[:, 0]) - np.arctan2(chord_t[:, 1], chord_t[:, 0])
+    # complex arithmetic: one gather per point, rotation and translation as one multiply-add
+    corner_c = corners_occ[:, 0] + 1j * corners_occ[:, 1]
+    chord_c = flat.chord[occ_edge, 0] + 1j * flat.chord[occ_edge, 1]
+    chord_t = np.where(occ_rev, -chord_c, chord_c)          # chord in traversal direction
+    turn = (corner_c[nxt] - corner_c) / chord_t
+    turn /= np.abs(turn)                                     # |side| = |chord|: a pure rotation
     m_all = flat.starts[occ_edge + 1] - flat.starts[occ_edge]
-    m_use = m_all - 1                                   # drop each edge's last point
+    m_use = m_all - 1                                        # drop each edge's last point
     offs = np.concatenate([[0], np.cumsum(m_use)])
     owner = np.repeat(np.arange(len(occ_edge)), m_use)
     local = np.arange(offs[-1]) - offs[owner]
     base = flat.starts[occ_edge][owner]
     src = np.where(occ_rev[owner], base + m_all[owner] - 1 - local, base + local)
-    pts = flat.points[src] - np.where(occ_rev[owner, None], flat.chord[occ_edge][owner], 0.0)
-    cr, sr = np.cos(rot)[owner], np.sin(rot)[owner]
-    placed = np.stack([cr * pts[:, 0] - sr * pts[:, 1], sr * pts[:, 0] + cr * pts[:, 1]], -1)
-    placed += corners_occ[owner]
+    pts_c = flat.points_complex[src]
+    shift = np.where(occ_rev, chord_c, 0.0)                  # reversed: start at the origin
+    placed_c = (pts_c - shift[owner]) * turn[owner] + corner_c[owner]
+    placed = np.stack([placed_c.real, placed_c.imag], -1)
     # areas: polygon + signed segments (positive outward for a forward edge, eq. 3 convention)
     seg = np.where(occ_rev, -flat.segment_area[occ_edge], flat.segment_area[occ_edge])
     x, y = corners_occ[:, 0], corners_occ[:, 1]
@@ -644,15 +705,6 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     omega = psi_occ + corner_delta
     err_deg = np.degrees(np.abs(omega - targets))
 
-    quads = []
-    pt_start = offs[occ_start]
-    for k, p in enumerate(patches):
-        a, b = occ_start[k], occ_start[k + 1]
-        quads.append(Quad(
-            id=p.id, sides=p.sides, corners=corners_occ[a:b], outline=placed[pt_start[k]:pt_start[k + 1]],
-            edge_starts=offs[a:b + 1] - offs[a], omega=omega[a:b], target=targets[a:b],
-            angle_error_deg=err_deg[a:b], area_2d=float(area2d[k]), area_3d=p.area_3d_mm2,
-            iterations=int(iters[k]), converged=bool(conv[k]), reason=reasons[k]))
     failures = tuple((patches[k].id, reasons[k]) for k in range(P) if not conv[k])
     if failures and on_failure == "raise":
         lines = "; ".join(f"patch {i}: {r}" for i, r in failures[:20])
@@ -670,6 +722,12 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
         e_ave = e_max = e_area = e_area_abs = math.nan
     newton = n_of >= 4
     it_ave = float(iters[newton].mean()) if newton.any() else 0.0
-    return Quads(quads=tuple(quads), e_ang_ave_deg=e_ave, e_ang_max_deg=e_max, e_area_pct=e_area,
+    pt_start = offs[occ_start]
+    edge_start = offs[:-1] - np.repeat(pt_start[:-1], n_of)
+    return Quads(ids=np.array([p.id for p in patches]), sides=np.array([p.sides for p in patches]),
+                 corner_start=occ_start, corners=corners_occ, omega=omega, target=targets,
+                 angle_error_deg=err_deg, outline=placed, outline_start=pt_start, edge_start=edge_start,
+                 area_2d=area2d, area_3d=a3, iterations=iters, converged=conv, reasons=tuple(reasons),
+                 e_ang_ave_deg=e_ave, e_ang_max_deg=e_max, e_area_pct=e_area,
                  e_area_abs_pct=e_area_abs, time_ms=(time.perf_counter() - t_start) * 1e3,
                  solve_ms=solve_ms, newton_iterations_ave=it_ave, failures=failures)

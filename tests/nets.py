@@ -170,7 +170,8 @@ def paraboloid_net(c: float = 100.0, hw: float = 100.0, n_plus: int = 10, n_minu
     """Lines asinh(x/c) + asinh(y/c) = alpha ("max") and asinh(x/c) - asinh(y/c) = beta ("min")."""
     from pipeline.geometry.analytic import HyperbolicParaboloid
     xm = math.asinh(hw / c)
-    # values avoid 0 and +-2 xm, where a line would run through a corner of the square
+    # values avoid +-2 xm and, for even counts, 0, where a line would run through a corner of
+    # the square (odd counts: the middle line does unless shifted)
     alphas = [2 * xm * (i + 0.5 - n_plus / 2) / (n_plus / 2 + 0.2) + shift for i in range(n_plus)]
     betas = [2 * xm * (i + 0.5 - n_minus / 2) / (n_minus / 2 + 0.2) - shift for i in range(n_minus)]
     lines = []

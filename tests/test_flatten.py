@@ -360,3 +360,20 @@ def test_rejects_bad_input():
         Edge(3, [[0.1, 0.1]], "min")
     with pytest.raises(ValueError):
         Edge(4, [[0.1, 0.1], [0.2, 0.2]], "curvy")
+
+
+def test_edge_near_a_chart_pole_is_flattened_in_a_regular_chart():
+    """An edge passing 0.1 mm from the z-chart's pole, given in z-chart parameters: the atlas
+    (Ellipsoid.charts) is used, so its length is still exact (truth: quad along the x-chart)."""
+    ell, ex = Ellipsoid(80.0, 60.0, 40.0), Ellipsoid(80.0, 60.0, 40.0, pole_axis="x")
+    v0 = 0.002
+    t = np.linspace(math.pi / 2 - 0.6, math.pi / 2 + 0.6, 200)
+    truth = quad(lambda s: float(np.linalg.norm(ex.evaluate([s], [v0], order=1).r_u[0])), t[0], t[-1],
+                 epsabs=0, epsrel=1e-13, limit=200)[0]
+    u, v = ell.inverse(ex.points(t, np.full_like(t, v0)))
+    assert np.abs(np.cos(v)).min() < 0.01                   # really next to the pole
+    e = Edge(1, np.c_[u, v], "max")
+    f = flatten_edges(ell, [e])
+    assert f.length[0] == pytest.approx(truth, rel=REL)
+    h1, h2 = split_edge(ell, e, (2, 3))
+    assert np.allclose(flatten_edges(ell, [h1, h2]).length, truth / 2, rtol=1e-9)

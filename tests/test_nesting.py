@@ -154,6 +154,27 @@ def test_free_rotation_fits_a_diagonal_part():
     assert fitting_rotation(long_thin.outline, 287, 200, None) is not None
 
 
+def test_diagonal_part_nests_with_free_rotation():
+    long_thin = Part("D", np.array([[0, 0], [320, 0], [320, 8], [0, 8]], dtype=float))
+    others = [synthetic_rectangle(f"R{i}", 30, 20) for i in range(4)]
+    sheets = nest([long_thin] + others, sheet_size=A4, margin_mm=5, gap_mm=2,
+                  allowed_rotations_deg=None, time_budget_s=1, seed=0, strict=True)
+    assert_layout(sheets, 2.0, [long_thin] + others)
+    d = next(pp for s in sheets for pp in s.placed if pp.part.id == "D")
+    assert 1.0 < d.rotation_deg % 180.0 < 179.0          # it had to lie on the diagonal
+
+
+def test_same_seed_and_evaluation_budget_repeat():
+    parts = synthetic_parts(4, seed=9, rectangles=2, length=150)
+
+    def run():
+        sheets = nest(parts, sheet_size=MAT, margin_mm=6, gap_mm=2, allowed_rotations_deg=GRAIN_FREE,
+                      time_budget_s=3, seed=4, max_evaluations=3000, num_workers=1, strict=True)
+        return [(pp.part.id, pp.sheet, round(pp.x, 9), round(pp.y, 9), pp.rotation_deg)
+                for s in sheets for pp in s.placed]
+    assert run() == run()
+
+
 def test_duplicate_ids_and_bad_margins_are_errors():
     r = synthetic_rectangle("R1", 10, 10)
     with pytest.raises(NestingError, match="R1"):

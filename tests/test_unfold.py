@@ -474,3 +474,97 @@ def test_offset_edges_unfold(cyclide_uniform):
     quads_t = unfold(patches, flat_t)
     assert quads_t.ok and flat_t.offset == 2.0
     assert np.all(np.abs(flat_t.length - flat.length) > 1e-3)
+
+
+# ---------------------------------------------------------------- start values and helpers
+
+def _angle_at_v0_with_fixed_corner(s, k, ang):
+    """Build the quad with sides s (4,) whose interior angle at V_k is `ang` (circle
+    intersection, convex side) and return its interior angle at V0 (independent geometry)."""
+    V = {}
+    V[k] = np.zeros(2)
+    V[(k + 1) % 4] = np.array([s[k], 0.0])
+    V[(k - 1) % 4] = s[(k - 1) % 4] * np.array([math.cos(ang), math.sin(ang)])
+    p, q = V[(k + 1) % 4], V[(k - 1) % 4]
+    r1, r2 = s[(k + 1) % 4], s[(k + 2) % 4]          # |V_(k+1) V_(k+2)|, |V_(k+2) V_(k-1)|
+    dist = np.linalg.norm(q - p)
+    along = (r1 * r1 - r2 * r2 + dist * dist) / (2 * dist)
+    h = math.sqrt(max(r1 * r1 - along * along, 0.0))
+    ex = (q - p) / dist
+    ey = np.array([-ex[1], ex[0]])
+    V[(k + 2) % 4] = p + along * ex - h * ey          # right of V_(k+1) -> V_(k-1): away from V_k
+    poly = np.array([V[i] for i in range(4)])
+    return _interior_angles(poly)[0]
+
+
+def test_quad_start_value_is_the_average_of_four_estimates():
+    """Section 4.1: fix each Psi_i = target_i - delta_i in turn, read the angle at V0, average."""
+    from pipeline.unfold import quad_initial
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        s = rng.uniform(9, 11, 4)
+        delta = rng.normal(0, 0.04, 4)
+        target = np.full(4, math.pi / 2) + rng.normal(0, 0.03, 4)
+        est = [_angle_at_v0_with_fixed_corner(s, k, target[k] - delta[k]) for k in range(4)]
+        got = quad_initial(*(np.array([x]) for x in s), delta[None], target[None])[0]
+        assert got == pytest.approx(np.mean(est), abs=1e-12)
+
+
+def test_fan_start_falls_back_to_a_feasible_polygon():
+    """Targets far from any pentagon (all pi/2, sum 2.5 pi against 3 pi): the start comes from
+    the cyclic polygon, Newton lands on a true minimum (zero gradient, positive Hessian)."""
+    from pipeline.unfold import fan_initial
+    s = np.array([[10.0, 12.0, 9.0, 11.0, 10.5]])
+    delta = np.zeros((1, 5))
+    target = np.full((1, 5), math.pi / 2)
+    th0 = fan_initial(s, delta, target)
+    assert fan_angles(th0, s)[3].all()
+    th, psi, it, ok, reasons = solve_fans(s, delta, target)
+    assert ok[0], reasons
+    F, g, H, feas = fan_f_ang(th, s, delta, target)
+    assert feas[0] and np.abs(g).max() < 1e-9 and np.linalg.eigvalsh(H[0]).min() > 0
+    assert psi.sum() == pytest.approx(3 * math.pi)
+
+
+def test_iso_grid_on_a_cylinder_unfolds_exactly():
+    us = np.linspace(-1.0, 1.0, 5)
+    vs = np.linspace(-30.0, 30.0, 4)
+    patches = iso_grid_patches(CYL, us, vs, samples=9, kinds=("max", "min"))
+    assert len(patches) == 12
+    assert all(p.area_3d_mm2 == pytest.approx(CYL.R * 0.5 * 20.0, rel=1e-12) for p in patches)
+    quads = unfold(patches, flatten_edges(CYL, unique_edges(patches)))
+    assert quads.e_ang_max_deg < 1e-9 and quads.e_area_abs_pct < 1e-9
+    for q in quads.quads:
+        assert _congruent(np.array([[0, 0], [20, 0], [20, 20], [0, 20]], float), q.corners) < 1e-9
+
+
+def test_patch_contract_is_checked():
+    e1 = Edge(1, [[0, 0], [1, 0]], "max")
+    e2 = Edge(2, [[1, 0], [0, 0]], "min")
+    with pytest.raises(ValueError):
+        Patch(0, ((e1, False),), [1.0], 1.0)                        # one edge
+    with pytest.raises(ValueError):
+        Patch(0, ((e1, False), (e2, False)), [1.0], 1.0)             # targets do not match
+    with pytest.raises(ValueError):
+        Patch(0, ((e1, False), (e2, False)), [1.0, 7.0], 1.0)        # target outside (0, 2 pi)
+    with pytest.raises(ValueError):
+        Patch(0, ((e1, False), (e2, False)), [1.0, 1.0], 0.0)        # no area
+    twin = Edge(1, [[0, 0], [2, 0]], "max")
+    with pytest.raises(GeometryError, match="two different curves"):
+        unique_edges([Patch(0, ((e1, False), (e2, False)), [1.0, 1.0], 1.0),
+                      Patch(1, ((twin, True), (e2, True)), [1.0, 1.0], 1.0)])
+    with pytest.raises(GeometryError, match="directions"):
+        unique_edges([Patch(0, ((e1, False), (e2, False)), [1.0, 1.0], 1.0),
+                      Patch(1, ((e1, False), (e2, True)), [1.0, 1.0], 1.0)])
+    p = Patch(0, ((e1, False), (e2, True)), [1.0, 1.0], 1.0)
+    assert p.sides == 2 and p.edge_ids.tolist() == [1, 2] and p.edge_reversed.tolist() == [False, True]
+    with pytest.raises(ValueError, match="on_failure"):
+        unfold([p], flatten_edges(PLANE, [e1, e2]), on_failure="ignore")
+
+
+def test_unsplit_two_sided_patch_is_reported():
+    up, lo = np.array([[0, 0], [5, 2], [10, 0]], float), np.array([[10, 0], [5, -2], [0, 0]], float)
+    e1, e2 = Edge(1, lo[::-1], "max"), Edge(2, up[::-1], "min")
+    p = Patch(9, ((e1, False), (e2, False)), [0.8, 0.8], 10.0)
+    quads = unfold([p], flatten_edges(PLANE, [e1, e2]), on_failure="report")
+    assert quads.failures and quads.failures[0][0] == 9 and "split_edge" in quads.failures[0][1]

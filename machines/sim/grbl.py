@@ -121,14 +121,18 @@ class GrblSim(SimDevice):
         self._g92 = [0.0, 0.0, 0.0]
         self._state, self._hold_at, self._gen = "Idle", 0.0, 0
         self._eeprom_until = 0.0
+        self._clock = 0.0                    # when the last block was due to end
         self._hung = False
         self._critical = False               # after a limit alarm: nothing but a reset helps
         self._check_pos = [0.0, 0.0, 0.0]
         self._replies_sent = 0
         self.moves: list[Move] = []          # the tool path run, in order
         self.replies: list[tuple[str, str]] = []
-        self.overflows = 0
-        self.eeprom_lost = 0
+        self.overflows = 0                   # bytes lost to a full RX buffer
+        self.max_rx = 0                      # the fullest the RX buffer got
+        self.eeprom_lost = 0                 # bytes lost while EEPROM was written
+        self.crs = 0                         # CR bytes received (each makes an extra line)
+        self.status_queries: list[float] = []   # when each `?` arrived
         self.events: list[str] = []
 
     # ----------------------------------------------------------------- wire side
@@ -144,7 +148,10 @@ class GrblSim(SimDevice):
         if time.monotonic() < self._eeprom_until:
             self.eeprom_lost += 1
             return
+        if byte == 0x0D:
+            self.crs += 1
         if byte == 0x3F:
+            self.status_queries.append(time.monotonic())
             self._say(self._report(), noise=False)
         elif byte == 0x21:
             self._feed_hold()
@@ -158,6 +165,7 @@ class GrblSim(SimDevice):
                     self.overflows += 1
                     return
                 self._rx.append(byte)
+                self.max_rx = max(self.max_rx, len(self._rx))
                 self._cond.notify_all()
 
     def _say(self, text: str, *, noise: bool = True) -> None:
@@ -447,7 +455,9 @@ class GrblSim(SimDevice):
                 if block.move.line in self.faults.alarm_on:
                     self._alarm(self.faults.alarm_on[block.move.line])   # the lock is re-entrant
                     continue
-                self._running_block = (block, time.monotonic())
+                # motion is continuous: a block starts when the previous one was due to end,
+                # so a late wake-up of this thread does not slow the machine down
+                self._running_block = (block, max(self._clock, time.monotonic() - 0.002))
             self._run_block(block, gen)
 
     def _run_block(self, block: _Block, gen: int) -> None:
@@ -463,6 +473,8 @@ class GrblSim(SimDevice):
                 self._cond.wait(min(left, 0.005))
             if gen != self._gen or self._running_block is None or not self.running:
                 return                       # reset or alarm: already recorded as partial
+            _, started = self._running_block
+            self._clock = started + block.seconds - block.done
             m = block.move
             self._pos = [e + o for e, o in zip(m.end, self._g92)]
             self.moves.append(m)
