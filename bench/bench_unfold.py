@@ -13,7 +13,9 @@ Units: mm, degrees, seconds.
 """
 from __future__ import annotations
 
+import importlib.util
 import math
+import sys
 import time
 
 import numpy as np
@@ -189,6 +191,9 @@ def run() -> list[dict]:
     ]
     du, dv = 2 * np.pi / len(us), 2 * np.pi / len(vs)
     cells = [(u, u + du, v, v + dv) for v in vs for u in us]
+    if importlib.util.find_spec("igl") is None:   # optional: pip install libigl
+        print("bench_unfold: libigl not installed, mesh baselines skipped", file=sys.stderr)
+        return rows
     for method in ("lscm", "arap"):
         for n in (9, 17):
             secs, figs = _mesh_baseline(method, surface, cells, n)

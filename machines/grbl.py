@@ -290,8 +290,8 @@ class GrblLink:
         values = self.settings()
         if laser_mode and _num(values.get(32)) != 1:
             raise SettingsMismatch(
-                f"GRBL ${32}={values.get(32, '?')}: laser mode is off, so the laser stays on at "
-                f"stops and corners; turn it on once with "
+                f"GRBL $32={values.get(32, '?')}: laser mode is off, so the laser would stay on "
+                f"during G0 moves and at stops; set $32=1 once with "
                 f"`python -m machines.jobs settings --port {self.transport.name} 32=1` (nothing was sent)")
         return values
 
@@ -443,7 +443,8 @@ def resume_preamble(lines: list[GLine], from_line: int,
     m = first.modal
     target = first.start
     if position is not None and first.motion in ("G0", "G1") and m.distance == "G90":
-        target = tuple(position)
+        # axes the job never set (Z of a 2D laser job) stay where they are
+        target = tuple(p if not math.isnan(s) else math.nan for p, s in zip(position, first.start))
     if index and all(math.isnan(v) for v in target) and any(g.motion for g in lines[:index]):
         raise JobError(f"FROM={from_line}: the position before that line is unknown "
                        f"(after G28/G30/G53); resume from an earlier line")

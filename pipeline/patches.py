@@ -87,6 +87,7 @@ class Tolerances:
     boundary_samples_min: int = 9     # samples of a boundary edge, at least
     area_inner_nodes: int = 12        # Gauss nodes of F(u, v) = int f ds (Green's theorem)
     area_side_nodes: int = 3          # Gauss nodes per polygon side
+    area_chart_quality: float = 0.25  # a face's chart keeps chart_quality above this, if it can
     angle_warn_deg: float = 15.0      # measured crossing angle this far from its target: warn
     closed_line_gap: float = 1e-9     # closed line repeating its first sample (* model size)
 
@@ -609,50 +610,95 @@ def _unit(t: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- areas
 
+def _green(chart: Surface, loops: list[np.ndarray], inner: int, side: int) -> np.ndarray:
+    """oint F dv (L,) over closed (u, v) polygons, F(u, v) = int_{u_ref}^{u} |r_u x r_v|(s, v) ds,
+    u_ref the polygon's smallest u; Gauss-Legendre with `side` nodes per polygon side and
+    `inner` nodes in s. For a polygon not winding around a seam this is its enclosed area."""
+    xs, ws = legendre.leggauss(side)
+    ts, wt = (xs + 1) / 2, ws / 2
+    xi, wi = legendre.leggauss(inner)
+    fid = np.concatenate([np.full(len(loop), f) for f, loop in enumerate(loops)])
+    p = np.concatenate(loops)
+    q = np.concatenate([np.roll(loop, -1, axis=0) for loop in loops])
+    uref = np.concatenate([np.full(len(loop), loop[:, 0].min()) for loop in loops])
+    dv = q[:, 1] - p[:, 1]
+    use = dv != 0                      # sides along u add nothing
+    fid, p, q, uref, dv = fid[use], p[use], q[use], uref[use], dv[use]
+    un = p[:, 0:1] + ts[None, :] * (q[:, 0:1] - p[:, 0:1])                  # (S, a)
+    vn = p[:, 1:2] + ts[None, :] * (q[:, 1:2] - p[:, 1:2])
+    half = (un - uref[:, None]) / 2
+    us = uref[:, None, None] + half[..., None] * (xi[None, None, :] + 1)     # (S, a, b)
+    vs = np.broadcast_to(vn[..., None], us.shape)
+    der = chart.evaluate(us.ravel(), vs.ravel(), order=1)
+    fval = np.linalg.norm(np.cross(der.r_u, der.r_v), axis=1).reshape(us.shape)
+    contrib = ((half * (fval @ wi)) @ wt) * dv
+    return np.bincount(fid, weights=contrib, minlength=len(loops))
+
+
+def _cap(chart: Surface, v_top: float, n: int = 64) -> float:
+    """Area of the chart's band v0 <= v <= v_top over one period of u (mm^2)."""
+    d = chart.domain
+    x, w = legendre.leggauss(n)
+    us = d.u0 + (x + 1) * d.width / 2
+    vs = d.v0 + (x + 1) * (v_top - d.v0) / 2
+    uu, vv = np.meshgrid(us, vs)
+    der = chart.evaluate(uu.ravel(), vv.ravel(), order=1)
+    da = np.linalg.norm(np.cross(der.r_u, der.r_v), axis=1).reshape(n, n)
+    return float(w @ da @ w * d.width * (v_top - d.v0) / 4)
+
+
 def _face_areas(atlas: _Atlas, faces_xyz: list[np.ndarray], faces_uv: list[np.ndarray],
                 tol: Tolerances) -> np.ndarray:
-    """Area (F,) in mm^2 of each face from its boundary samples (step 6)."""
-    xs, ws = legendre.leggauss(tol.area_side_nodes)
-    ts, wt = (xs + 1) / 2, ws / 2
-    xi, wi = legendre.leggauss(tol.area_inner_nodes)
-    per_chart: dict[int, list[tuple[int, np.ndarray]]] = {}
+    """Area (F,) in mm^2 of each face from its boundary samples (step 6).
+
+    Each face goes to a chart whose `chart_quality` stays above `area_chart_quality` along its
+    boundary, preferably one in which the boundary does not wind around the u seam, and among
+    those the one with the best worst quality. On an atlas (charts periodic in u
+    with poles at both ends of v) a face may contain a pole of every chart: its boundary then
+    winds w = +-1 times, and the polygon closed along the pole line encloses the face
+    (oint - w cap(v_s), cap = area below the start's v) or, for the other pole, its complement;
+    a face holding both poles of a chart does not wind and gives minus its complement. The
+    value in (0, chart area) is the face's area.
+    """
+    groups: dict[tuple[int, bool], list[tuple[int, np.ndarray, int]]] = {}
     for f, (xyz, uv) in enumerate(zip(faces_xyz, faces_uv)):
-        order = range(atlas.n)
         cands = []
-        for k in order:
+        for k in range(atlas.n):
             loc = atlas.coords(k, xyz, uv)
-            cands.append((float(atlas.quality(k, loc).min()), k, loc))
-        cands.sort(key=lambda c: -c[0])
-        chosen = None
-        for _, k, loc in cands:
             loop, wind = atlas.unwrap(k, loc)
-            if not any(wind):
-                chosen = (k, loop)
-                break
-        if chosen is None:
-            raise GeometryError(f"face {f} winds around a seam or pole in every chart "
-                                "(it is not a disk in the parameter domain)")
-        per_chart.setdefault(chosen[0], []).append((f, chosen[1]))
+            q = float(atlas.quality(k, loc).min())
+            # a boundary passing (next to) a pole has no reliable winding: such charts go last
+            cands.append((q < tol.area_chart_quality, any(wind), -q, k, loop, wind))
+        cands.sort(key=lambda c: c[:3])
+        _, wound, _, k, loop, wind = cands[0]
+        if wound and not (atlas.by_xyz and wind[0] in (-1, 1)):
+            raise GeometryError(f"face {f} winds around a seam in every chart (winding {wind}): "
+                                "it is not a disk in the parameter domain")
+        if wound:
+            # close the polygon at the start shifted by the period: the side back to the start
+            # itself then runs along u (dv = 0) and adds nothing
+            loop = np.vstack([loop, loop[0] + [wind[0] * atlas.periods(k)[0], 0.0]])
+        groups.setdefault((k, wound), []).append((f, loop, wind[0] if wound else 0))
     areas = np.zeros(len(faces_xyz))
-    for k, items in per_chart.items():
-        fid = np.concatenate([np.full(len(loop), f) for f, loop in items])
-        p = np.concatenate([loop for _, loop in items])
-        q = np.concatenate([np.roll(loop, -1, axis=0) for _, loop in items])
-        uref = np.concatenate([np.full(len(loop), loop[:, 0].min()) for _, loop in items])
-        dv = q[:, 1] - p[:, 1]
-        use = dv != 0
-        fid, p, q, uref, dv = fid[use], p[use], q[use], uref[use], dv[use]
-        # nodes along each side: (S, a)
-        un = p[:, 0:1] + ts[None, :] * (q[:, 0:1] - p[:, 0:1])
-        vn = p[:, 1:2] + ts[None, :] * (q[:, 1:2] - p[:, 1:2])
-        half = (un - uref[:, None]) / 2                            # (S, a)
-        us = uref[:, None, None] + half[..., None] * (xi[None, None, :] + 1)   # (S, a, b)
-        vs = np.broadcast_to(vn[..., None], us.shape)
-        der = atlas.charts[k].evaluate(us.ravel(), vs.ravel(), order=1)
-        fval = np.linalg.norm(np.cross(der.r_u, der.r_v), axis=1).reshape(us.shape)
-        big_f = half * (fval @ wi)                                 # (S, a)
-        contrib = (big_f @ wt) * dv
-        areas += np.bincount(fid, weights=contrib, minlength=len(areas))
+    for (k, wound), items in groups.items():
+        chart = atlas.charts[k]
+        # a wound boundary spans a whole period of u: more nodes for F
+        inner = tol.area_inner_nodes * (4 if wound else 1)
+        vals = _green(chart, [loop for _, loop, _ in items], inner, tol.area_side_nodes)
+        total = _cap(chart, chart.domain.v1) if atlas.by_xyz else math.inf
+        for (f, loop, w), val in zip(items, vals):
+            if not wound:
+                # no winding: the face holds no pole (val) or, on an atlas, both (total + val)
+                cand = (val, total + val)
+            else:
+                cap = _cap(chart, float(loop[0, 1]))
+                cand = (val - w * cap, val + w * (total - cap))      # south pole, north pole
+            ok = [a for a in cand if 0 < a < total]
+            if len(ok) != 1:
+                raise GeometryError(f"face {f}: no consistent area in chart {k} (candidates "
+                                    f"{cand[0]:.6g}, {cand[1]:.6g} of {total:.6g} mm^2): the face "
+                                    "is clockwise or not a disk")
+            areas[f] = ok[0]
     return areas
 
 

@@ -782,6 +782,9 @@ def trace_lines(surface: Surface, seeds_uv, family, *, tolerance: float = 1e-9,
 class SeedingRules:
     """Section 3.3's choices that the paper leaves open (see `build_net`)."""
     min_crossing_angle: float = 30.0  # deg (cell-scaled parameters): a probe seeds only lines crossing it steeper
+    family_angle: float = 30.0        # deg: rows (columns) seed a family only if its area-weighted mean
+                                      # angle to them is >= this (it crosses them rather than runs along)
+    umbilic_clearance: float = 0.0    # cells: automatic lines must keep this far from umbilics
     probe_order: str = "bisection"    # "bisection": middle probe first, then quarters...; "ascending": the paper's
     occupied_margin: float = 1e-3     # cells: a crossing this close to an interval's end does not occupy it
 
@@ -838,12 +841,18 @@ class _Seeder:
         rows_t = t_nodes if per[1] else t_nodes[1:-1]
         cols_s = s_nodes if per[0] else s_nodes[1:-1]
         order = _bisection_order if rules.probe_order == "bisection" else (lambda n: list(range(n)))
-        self.rows = [_Probe(0, j, float(rows_t[j]), self.M, per[0]) for j in order(len(rows_t))]
-        self.cols = [_Probe(1, i, float(cols_s[i]), self.N, per[1]) for i in order(len(cols_s))]
+        import os
+        off = float(os.environ.get("NT_OFF", "0"))
+        def rot(ix, n, periodic):
+            return [(i + int(off * n)) % n for i in ix] if periodic else ix
+        self.rows = [_Probe(0, j, float(rows_t[j]), self.M, per[0]) for j in rot(order(len(rows_t)), len(rows_t), per[1])]
+        self.cols = [_Probe(1, i, float(cols_s[i]), self.N, per[1]) for i in rot(order(len(cols_s)), len(cols_s), per[0])]
         self.lines: list[Line] = []
         self.unit: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}     # unit uv of lines
         self.cross: dict[tuple[str, int, int], list[np.ndarray]] = {}          # (fam, kind, index) -> cells
         self.traced = 0
+        self.log: list[tuple] = []
+        self.level_no = 0
 
     # -- geometry in unit coordinates
     def _unit(self, line: Line) -> np.ndarray:
@@ -894,23 +903,22 @@ class _Seeder:
             if len(x):
                 self.cross.setdefault((line.family, probe.kind, probe.index), []).append(x)
 
-    def _near(self, fam: str, pts: np.ndarray, extra: list[np.ndarray] = ()) -> np.ndarray:
-        """(n,) True where a unit point lies within min_interval of a line of the family."""
+    def _near(self, fam: str, pts: np.ndarray) -> np.ndarray:
+        """(n,) True where a unit point lies within min_interval cells of a line of the family
+        (distance in cell-scaled unit coordinates, seam-aware)."""
         from scipy.spatial import cKDTree
-        data = self.unit[fam] + list(extra)
+        data = self.unit[fam]
         if not data:
             return np.zeros(len(pts), bool)
-        allp = np.concatenate(data)
-        box = np.array([1.0 if self.per[k] else 4.0 for k in (0, 1)])
-        shift = np.array([0.0 if self.per[k] else 1.0 for k in (0, 1)])
-        q = pts + shift
-        allp = allp + shift
-        for k in (0, 1):
-            if self.per[k]:
-                allp[:, k] = np.mod(allp[:, k], 1.0)
-                q[:, k] = np.mod(q[:, k], 1.0)
-        allp = np.clip(allp, 0.0, box - 1e-12)
-        q = np.clip(q, 0.0, box - 1e-12)
+        scale = np.array([self.M, self.N], dtype=float)
+        box = np.where(self.per, scale, 4.0 * scale)
+        shift = np.where(self.per, 0.0, scale)
+        allp = np.concatenate(data) * scale + shift
+        q = pts * scale + shift
+        allp = np.where(self.per, np.mod(allp, box), allp)
+        q = np.where(self.per, np.mod(q, box), q)
+        allp = np.clip(allp, 0.0, box * (1 - 1e-12))
+        q = np.clip(q, 0.0, box * (1 - 1e-12))
         dist, _ = cKDTree(allp, boxsize=box).query(q, k=1)
         return dist < self.min_interval
 
@@ -927,14 +935,38 @@ class _Seeder:
         lo = (a + b) // 2
         return lo + 1 if (lo + 0.5) < probe.cells / 2 else lo
 
+    def family_angles(self, n: int = 40) -> dict[str, tuple[float, float]]:
+        """{family: (mean angle to rows, mean angle to columns)} in degrees, area-weighted over a
+        uniform n x n grid, directions in cell-scaled unit coordinates."""
+        uu, vv = self.surface.grid(n, n)
+        y = np.stack([uu.ravel(), vv.ravel()], -1)
+        out = {}
+        for fam in FAMILIES:
+            sgn = np.full(len(y), float(self.tracer.labels[fam]))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                f = field(self.tracer.atlas, np.zeros(len(y), int), y, sgn, None)
+                area = np.linalg.norm(np.cross(f.ru, f.rv), axis=1)
+            du = np.abs(f.d[:, 0] / self.dom.width * self.M)
+            dv = np.abs(f.d[:, 1] / self.dom.height * self.N)
+            ang = np.degrees(np.arctan2(dv, du))
+            ok = np.isfinite(ang) & np.isfinite(area)
+            w = area[ok] / area[ok].sum()
+            row_angle = float(np.sum(w * ang[ok]))
+            out[fam] = (row_angle, 90.0 - row_angle)
+        return out
+
     def run(self, console=None) -> list[Line]:
-        for probes in (self.rows, self.cols):
+        angles = self.family_angles()
+        for kind, probes in ((0, self.rows), (1, self.cols)):
+            fams = [f for f in FAMILIES if angles[f][kind] >= self.rules.family_angle]
             level = []
             for probe in probes:
-                for fam in FAMILIES:
+                for fam in fams:
                     level.append((probe, fam, "root"))
+            self.level_no = 0
             while level:
                 level = self._level(level)
+                self.level_no += 1
         return self.lines
 
     def _level(self, level: list) -> list:
@@ -988,6 +1020,8 @@ class _Seeder:
         batch: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}
         for j, line in zip(idx, lines):
             probe, fam, m, iv, _ = cand[j]
+            if not self._line_ok(line, probe):
+                continue
             if batch[fam]:
                 near = self._near_batch(batch[fam], seeds_unit[j])
                 if near:
@@ -999,14 +1033,34 @@ class _Seeder:
                 elif any(len(self._crossings(P, probe)) for P in batch[fam]):
                     continue
             self._register(line)
+            self.log.append((fam, probe.kind, probe.index, iv, m, self.level_no))
             batch[fam].append(self.unit[fam][-1])
         return nxt
 
-    def _near_batch(self, polylines: list[np.ndarray], pt: np.ndarray) -> bool:
-        d = np.concatenate(polylines) - pt
+    def _cell_delta(self, d: np.ndarray) -> np.ndarray:
+        """Unit-coordinate differences (n, 2), seam-aware, scaled to cells (x M, x N)."""
+        d = d.copy()
         for k in (0, 1):
             if self.per[k]:
                 d[:, k] -= np.round(d[:, k])
+        return d * np.array([self.M, self.N])
+
+    def _line_ok(self, line: Line, probe: _Probe) -> bool:
+        """Whole-line rules: it crosses the probe's direction steeply enough on average, and it
+        keeps `umbilic_clearance` cells away from every umbilic."""
+        P = self._unit(line)
+        um = self.tracer.umbilics_uv
+        if len(um) and self.rules.umbilic_clearance > 0:
+            us, ut = self.dom.to_unit(um[:, 0], um[:, 1])
+            U = np.stack([us, ut], -1)
+            for q in U:
+                dist = np.linalg.norm(self._cell_delta(P - q), axis=1)
+                if dist.min() < self.rules.umbilic_clearance:
+                    return False
+        return True
+
+    def _near_batch(self, polylines: list[np.ndarray], pt: np.ndarray) -> bool:
+        d = self._cell_delta(np.concatenate(polylines) - pt)
         return bool(np.min(np.hypot(d[:, 0], d[:, 1])) < self.min_interval)
 
     def _steep(self, seeds: np.ndarray, sgn: np.ndarray, probes: list[_Probe]) -> np.ndarray:

@@ -49,7 +49,8 @@ class Tolerances:
     boundary_hit: float = 1e-7         # a minimum this close (rad) to the feasible end: failure
     line_search_steps: int = 40        # halvings of the N >= 5 Newton step
     hessian_floor: float = 1e-10       # smallest eigenvalue used in the modified Hessian
-    armijo: float = 1e-4
+    armijo: float = 1e-4               # sufficient decrease of the N >= 5 line search
+    roundoff: float = 1e-12            # relative slack of F in that test (round-off level)
 
 
 TOL = Tolerances()
@@ -540,8 +541,9 @@ def solve_fans(s, delta, target, *, max_iterations: int = 30, tolerance: float =
                 break
             tr = theta[idx][todo] + t[todo, None] * step[todo]
             Ft, gt, Ht, ft = fan_f_ang(tr, s[idx][todo], delta[idx][todo], target[idx][todo])
+            # Armijo, with slack for round-off in F once the decrease is below it
             ok = ft & (Ft <= F[idx][todo] + tol.armijo * t[todo] * slope[todo]
-                       + 1e-15 * np.maximum(F[idx][todo], 1e-30))
+                       + tol.roundoff * F[idx][todo] + 1e-300)
             w = np.flatnonzero(todo)[ok]
             th_new[w], F_new[w], g_new[w], H_new[w] = tr[ok], Ft[ok], gt[ok], Ht[ok]
             accepted[w] = True
@@ -684,8 +686,9 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     corner_c = corners_occ[:, 0] + 1j * corners_occ[:, 1]
     chord_c = flat.chord[occ_edge, 0] + 1j * flat.chord[occ_edge, 1]
     chord_t = np.where(occ_rev, -chord_c, chord_c)          # chord in traversal direction
-    turn = (corner_c[nxt] - corner_c) / chord_t
-    turn /= np.abs(turn)                                     # |side| = |chord|: a pure rotation
+    with np.errstate(invalid="ignore"):                     # NaN corners of failed patches
+        turn = (corner_c[nxt] - corner_c) / chord_t
+        turn /= np.abs(turn)                                 # |side| = |chord|: a pure rotation
     m_all = flat.starts[occ_edge + 1] - flat.starts[occ_edge]
     m_use = m_all - 1                                        # drop each edge's last point
     offs = np.concatenate([[0], np.cumsum(m_use)])

@@ -19,27 +19,29 @@ expected figures computed here from the closed forms only (DESIGN.md, Ground tru
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-
 import numpy as np
 from scipy.special import ellipeinc, ellipkinc
+
+from pipeline.net import Line as NetLine
+from pipeline.net import Net as NetNet
 
 TWO_PI = 2.0 * math.pi
 
 
-@dataclass
-class Line:
-    """A stand-in for `pipeline.net.Line` with the fields the patch builder reads."""
-    family: str
-    closed: bool
-    uv: np.ndarray
-    xyz: np.ndarray
+def Line(family: str, closed: bool, uv, xyz, ends=None) -> NetLine:
+    """A `pipeline.net.Line`; closed lines get their first sample repeated at the end (the
+    tracer's convention), open ones end on the boundary unless `ends` says otherwise."""
+    uv, xyz = np.asarray(uv, float), np.asarray(xyz, float)
+    if closed:
+        uv, xyz = np.vstack([uv, uv[:1]]), np.vstack([xyz, xyz[:1]])
+        ends = ("closed", "closed")
+    return NetLine(family=family, closed=closed, uv=uv, xyz=xyz, ends=ends or ("boundary", "boundary"))
 
 
-@dataclass
-class Net:
-    lines: list[Line]
-    umbilics: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+def Net(lines, umbilics_xyz=None) -> NetNet:
+    """A `pipeline.net.Net` of `lines` (umbilics (k, 3) mm, optional)."""
+    umb = np.zeros((0, 3)) if umbilics_xyz is None else np.asarray(umbilics_xyz, float)
+    return NetNet(tuple(lines), np.full((len(umb), 2), np.nan), umb)
 
 
 # ---------------------------------------------------------------- ring Dupin cyclide
@@ -103,8 +105,13 @@ def _z_chart_uv(xyz: np.ndarray, a: float, b: float, c: float) -> np.ndarray:
 
 
 def ellipsoid_net(a: float = 80.0, b: float = 60.0, c: float = 40.0, p: int = 4, q: int = 5,
-                  samples: int = 720):
-    """Ellipsoidal coordinates C < u < B < v < A (A = a^2, ...); u-lines circle z, v-lines x."""
+                  samples: int = 720, halves: bool = False):
+    """Ellipsoidal coordinates C < u < B < v < A (A = a^2, ...); u-lines circle z, v-lines x.
+
+    halves=True keeps only the z > 0 component of each u-line (and the ellipse z = 0) and the
+    x > 0 component of each v-line: V = 2 (p + 1) q crossings, F = V + 2, and one face then
+    contains a pole of both charts.
+    """
     from pipeline.geometry.analytic import Ellipsoid
     A, B, C = a * a, b * b, c * c
     t = np.arange(samples) * TWO_PI / samples
@@ -116,7 +123,7 @@ def ellipsoid_net(a: float = 80.0, b: float = 60.0, c: float = 40.0, p: int = 4,
         y = np.sqrt(B * (B - u) / (B - C)) * np.sin(t)
         vv = B + (A - B) * np.sin(t) ** 2
         zabs = np.sqrt(np.maximum(C * (u - C) * (vv - C) / ((A - C) * (B - C)), 0.0))
-        for sign in ((1.0,) if k == 0 else (1.0, -1.0)):
+        for sign in ((1.0,) if k == 0 or halves else (1.0, -1.0)):
             xyz = np.column_stack([x, y, sign * zabs])
             lines.append(Line("max", True, _z_chart_uv(xyz, a, b, c), xyz))
     vs = [B + (A - B) * (k - 0.5) / q for k in range(1, q + 1)]
@@ -126,15 +133,16 @@ def ellipsoid_net(a: float = 80.0, b: float = 60.0, c: float = 40.0, p: int = 4,
         z = np.sqrt(C * (v - C) / (A - C)) * np.sin(t)
         uu = C + (B - C) * np.sin(t) ** 2
         xabs = np.sqrt(A * (A - uu) * (A - v) / ((A - B) * (A - C)))
-        for sign in (1.0, -1.0):
+        for sign in ((1.0,) if halves else (1.0, -1.0)):
             xyz = np.column_stack([sign * xabs, y, z])
             lines.append(Line("min", True, _z_chart_uv(xyz, a, b, c), xyz))
-    n1, n2 = 2 * p + 1, 2 * q
+    n1, n2 = (p + 1, q) if halves else (2 * p + 1, 2 * q)
     umb = np.array([[sx * a * math.sqrt((A - B) / (A - C)), 0.0, sz * c * math.sqrt((B - C) / (A - C))]
                     for sx in (1, -1) for sz in (1, -1)])
     V = 2 * n1 * n2
     truth = {"vertices": V, "edges": 2 * V, "faces": V + 2, "euler": 2,
-             "by_sides": {"2": 4, "4": V - 2}, "area": ellipsoid_area(a, b, c), "umbilics": umb}
+             "by_sides": None if halves else {"2": 4, "4": V - 2},
+             "area": ellipsoid_area(a, b, c), "umbilics": umb}
     return Ellipsoid(a, b, c), Net(lines, umb), truth
 
 
@@ -219,7 +227,9 @@ def bspline_net(samples_per_unit: int = 400):
     def line(fam, a, b, n, fn):
         t = np.linspace(a, b, n)
         uv = fn(t)
-        return Line(fam, False, uv, surface.points(uv[:, 0], uv[:, 1]))
+        on = [bool(np.any(np.isclose(p, 0.0) | np.isclose(p, 1.0))) for p in uv[[0, -1]]]
+        ends = tuple("boundary" if o else "umbilic" for o in on)
+        return Line(fam, False, uv, surface.points(uv[:, 0], uv[:, 1]), ends=ends)
 
     lines = []
     n = samples_per_unit

@@ -13,7 +13,7 @@ from pathlib import Path
 from machines.profiles import load_profile
 from machines.transport import Timeouts
 
-FAST = Timeouts(banner_s=0.3, reply_s=3.0, write_s=3.0, hold_s=5.0, probe_s=0.3, move_s=5.0)
+FAST = Timeouts(banner_s=0.15, reply_s=2.0, write_s=2.0, hold_s=5.0, probe_s=0.3, move_s=5.0)
 
 
 def profile(name: str, **transport):

@@ -214,9 +214,16 @@ def test_ellipsoid_line_of_curvature_length(which, fixed):
     ell = Ellipsoid(80.0, 60.0, 40.0)
     xyz, true_length = _ellipsoid_line(80.0, 60.0, 40.0, which, fixed, 300)
     u, v = ell.inverse(xyz)
-    f = flatten_edges(ell, [Edge(7, np.c_[u, v], "max")])
+    edge = Edge(7, np.c_[u, v], "max")
+    f = flatten_edges(ell, [edge])
     assert f.length[0] == pytest.approx(true_length, rel=REL)
     assert _planar_length(f.curve(7), f.arclength[f.starts[0]:f.starts[1]]) == pytest.approx(true_length, rel=REL)
+    # the same curve on the offset t = 2 mm, against a finite-difference offset surface
+    off, fd = flatten_edges(ell, [edge], offset=2.0), flatten_edges(FDOffset(ell, 2.0), [edge])
+    assert off.length[0] == pytest.approx(fd.length[0], rel=REL)
+    assert off.turning[0] == pytest.approx(fd.turning[0], abs=1e-7)
+    assert _planar_length(off.curve(7), off.arclength[:off.starts[1]]) == pytest.approx(fd.length[0], rel=REL)
+    assert abs(off.length[0] - f.length[0]) > 1e-2
 
 
 def _circle_arc_length(p: np.ndarray) -> float:

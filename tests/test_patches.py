@@ -9,6 +9,7 @@ import io
 import json
 import math
 from collections import Counter
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -127,6 +128,18 @@ def test_lines_through_domain_corners_merge_with_them():
     assert P.euler == 1
     assert abs(P.area_3d_mm2 - truth["area"]) / truth["area"] < 1e-3
     assert all(p.corner_targets.min() > 0.1 for p in P)   # no sliver at a corner
+
+
+def test_a_face_holding_a_pole_of_every_chart():
+    # half of the ellipsoid's lines: the face beyond them contains (0, 0, -c) and (-a, 0, 0)
+    surface, net, truth = nets.ellipsoid_net(p=3, q=3, samples=480, halves=True)
+    P = build_patches(surface, net)
+    assert (P.vertices, P.faces, P.euler) == (truth["vertices"], truth["faces"], 2)
+    assert abs(P.area_3d_mm2 - truth["area"]) / truth["area"] < 1e-4
+    poles = np.array([[0, 0, -40.0], [-80.0, 0, 0]])
+    big = max(P, key=lambda p: p.area_3d_mm2)
+    assert big.area_3d_mm2 > 0.25 * truth["area"]
+    assert np.all(np.linalg.norm(P.corner_xyz[big.id][:, None] - poles[None], axis=2).min(0) > 20)
 
 
 # ---------------------------------------------------------------- coverage and sharing
@@ -259,10 +272,12 @@ def test_a_net_without_crossings_has_no_patches():
 
 
 def test_bad_family_is_named():
+    # a duck-typed net (pipeline.net.Line would refuse the family itself)
     surface, net, _ = nets.cyclide_net(m=2, n=2, samples=60)
-    net.lines[0].family = "mid"
+    lines = [SimpleNamespace(family=ln.family, closed=ln.closed, uv=ln.uv, xyz=ln.xyz) for ln in net.lines]
+    lines[0].family = "mid"
     with pytest.raises(GeometryError, match="family"):
-        build_patches(surface, net)
+        build_patches(surface, SimpleNamespace(lines=lines))
 
 
 # ---------------------------------------------------------------- patches.json
@@ -309,3 +324,72 @@ def test_patches_json_without_unfold_has_null_2d_fields(built, tmp_path):
     assert len(data) == 224
     assert all(r["area_2d_mm2"] is None and r["corners_2d"] is None for r in data)
     assert all(e["length_2d_mm"] is None and e["length_3d_mm"] > 0 for r in data for e in r["edges"])
+
+
+# ---------------------------------------------------------------- nets from the tracer
+
+def _traced(surface, seeds, **kw):
+    from pipeline.net import Net
+    from pipeline.tracing import trace_lines
+    return Net(tuple(trace_lines(surface, seeds, "max", **kw) + trace_lines(surface, seeds, "min", **kw)))
+
+
+def _right_angles(P: Patches) -> float:
+    """Largest |measured - pi/2| in degrees over the line-line corners."""
+    worst = 0.0
+    for p in P:
+        ll = np.isclose(p.corner_targets, math.pi / 2)
+        if ll.any():
+            worst = max(worst, float(np.degrees(np.abs(P.corner_angles[p.id][ll] - math.pi / 2)).max()))
+    return worst
+
+
+def test_traced_paraboloid_net():
+    from pipeline.geometry.analytic import HyperbolicParaboloid
+    c, hw = 100.0, 100.0
+    surface = HyperbolicParaboloid(c, hw)
+    xs = np.linspace(-85.0, 85.0, 8)
+    net = _traced(surface, np.column_stack([xs, 0.3 * xs + 5.0]), umbilics=np.zeros((0, 2)))
+    P = build_patches(surface, net)
+    # the same picture drawn from each traced line's constant asinh(x/c) +- asinh(y/c)
+    consts = {"+": [], "-": []}
+    for ln in net.lines:
+        X, Y = np.arcsinh(ln.xyz[:, 0] / c), np.arcsinh(ln.xyz[:, 1] / c)
+        key = "+" if np.ptp(X + Y) < np.ptp(X - Y) else "-"
+        consts[key].append(float(np.mean(X + Y if key == "+" else X - Y)))
+    want = nets._diagonal_faces(consts["+"], consts["-"], math.asinh(hw / c))
+    assert P.by_sides == want and P.euler == 1
+    assert abs(P.area_3d_mm2 - nets.paraboloid_area(c, hw)) / nets.paraboloid_area(c, hw) < 1e-3
+    assert _right_angles(P) < 0.05
+
+
+def test_traced_ellipsoid_net_through_poles():
+    from pipeline.geometry.analytic import Ellipsoid
+    a, b, c, m = 80.0, 60.0, 40.0, 4
+    A, B, C = a * a, b * b, c * c
+    u = C + (B - C) * (np.arange(m) + 0.5) / (m + 0.3)      # ellipsoidal coordinates of the seeds
+    v = B + (A - B) * (np.arange(m) + 0.6) / (m + 0.3)
+    xyz = np.column_stack([np.sqrt(A * (A - u) * (A - v) / ((A - B) * (A - C))),
+                           np.sqrt(B * (B - u) * (v - B) / ((A - B) * (B - C))),
+                           np.sqrt(C * (u - C) * (v - C) / ((A - C) * (B - C)))])
+    surface = Ellipsoid(a, b, c)
+    net = _traced(surface, np.column_stack(surface.inverse(xyz)))
+    assert all(ln.closed for ln in net.lines)
+    P = build_patches(surface, net)
+    # each traced line is one component: 2 m^2 crossings, F = V + 2, a lens at every umbilic
+    assert (P.vertices, P.faces, P.euler) == (2 * m * m, 2 * m * m + 2, 2)
+    assert P.by_sides.get("2") == 4
+    area = nets.ellipsoid_area(a, b, c)
+    assert abs(P.area_3d_mm2 - area) / area < 1e-3
+    assert _right_angles(P) < 0.05
+
+
+def test_traced_cyclide_net():
+    from pipeline.geometry.analytic import DupinCyclide
+    surface = DupinCyclide(100.0, 95.0, 60.0)
+    t = (np.arange(6) + 0.3) * 2 * math.pi / 6
+    P = build_patches(surface, _traced(surface, np.column_stack([t, t]), umbilics=np.zeros((0, 2))))
+    assert P.by_sides == {"4": 36} and P.euler == 0
+    area = nets.cyclide_area(100.0, 95.0, 60.0)
+    assert abs(P.area_3d_mm2 - area) / area < 1e-3
+    assert _right_angles(P) < 0.05

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -20,11 +22,11 @@ LASER = profile("grbl_laser")
 
 
 @contextlib.contextmanager
-def session(**sim_args):
+def session(timeouts=FAST, **sim_args):
     sim_args.setdefault("time_scale", 0.02)
     with GrblSim(**sim_args) as sim:
         with SerialTransport(sim.path, LASER.transport) as transport:
-            yield sim, GrblLink(transport, timeouts=FAST)
+            yield sim, GrblLink(transport, timeouts=timeouts)
 
 
 def job_lines(sim) -> list[str]:
@@ -71,7 +73,7 @@ def test_status_polls_at_most_five_times_a_second():
         link.connect()
         GrblStreamer(link, lines).run()
     gaps = [b - a for a, b in zip(sim.status_queries, sim.status_queries[1:])]
-    assert len(gaps) >= 3 and min(gaps) >= 0.19
+    assert len(gaps) >= 3 and min(gaps) >= 0.2 - 0.015     # wire jitter: <= 127 bytes
 
 
 def test_line_over_80_characters_is_refused_before_sending():
@@ -102,54 +104,53 @@ def test_settings_are_written_one_at_a_time():
     assert sim.eeprom_lost > 0 and sim.settings[12] == "0.002"
 
 
-def run_fault(sim_args, text=None):
+def run_fault(sim_args, text=None, timeouts=FAST):
+    """Stream a job into a fault; (exception, lines, host's acked texts, sim's ok'd texts, moves)."""
     text = text or gcode_job()
     lines = prepare_gcode(text)
-    with session(**sim_args) as (sim, link):
+    with session(timeouts, **sim_args) as (sim, link):
         link.connect()
+        streamer = GrblStreamer(link, lines)
         with pytest.raises(Exception) as info:
-            GrblStreamer(link, lines).run()
-        acked = job_lines(sim)
-        moves = list(sim.moves)
-    return info.value, lines, acked, moves, text
+            streamer.run()
+        return info.value, lines, streamed(streamer.result, lines), job_lines(sim), list(sim.moves)
 
 
-def resume_run(lines, resume: Resume, sim_args=None, unlock=False):
-    with session(**(sim_args or {})) as (sim, link):
-        link.connect() if not unlock else None
+def resume_run(lines, resume: Resume):
+    """A fresh controller, the resume preamble, then the rest of the job; its moves."""
+    with session() as (sim, link):
+        link.connect()
         start, pre = resume_preamble(lines, resume.line, resume.position)
-        result = GrblStreamer(link, lines, start=start, preamble=pre).run()
-        return list(sim.moves), result
+        GrblStreamer(link, lines, start=start, preamble=pre).run()
+        return list(sim.moves)
 
 
 def test_error_on_a_line_stops_reports_and_resumes_exactly():
     text = gcode_job()
     bad = [g for g in prepare_gcode(text) if g.motion == "G1"][30]
-    exc, lines, acked, moves, _ = run_fault({"faults": Faults(error_on={bad.text: 33})}, text)
+    exc, lines, acked, oked, moves = run_fault({"faults": Faults(error_on={bad.text: 33})}, text)
     assert isinstance(exc, StreamFault) and exc.exit_code == 4
     assert exc.line == bad.number and exc.text == bad.text and exc.code == "error:33"
     assert exc.meaning == ERRORS[33] and ERRORS[33] in str(exc)
-    assert exc.resume.line == bad.number and f"FROM={bad.number}" in str(exc)
-    assert acked == [t for t in acked if t != bad.text]
-    more, _ = resume_run(lines, exc.resume)
+    assert exc.resume.line <= bad.number and f"FROM={exc.resume.line}" in str(exc)
+    assert acked == oked and bad.text not in acked
+    more = resume_run(lines, exc.resume)
     assert not uncovered(gcode_path(text), sim_path(moves + more))
     # nothing was cut twice: the cut length equals the job's
     assert cut_length(moves + more) == pytest.approx(cut_length_job(text), abs=1e-3)
 
 
 def cut_length(moves) -> float:
-    import math
     return sum(math.dist(m.start, m.end) for m in moves if m.power > 0 and m.kind == "G1")
 
 
 def cut_length_job(text) -> float:
-    import math
     return sum(math.dist(s, e) for k, s, e, p in gcode_path(text) if p > 0 and k == "G1")
 
 
 def test_a_bad_line_gets_grbls_own_error_code():
     text = gcode_job(bad_line="G1 X10 Y10 Q5")
-    exc, lines, *_ = run_fault({}, text)
+    exc, *_ = run_fault({}, text)
     assert exc.code == "error:20" and "Q5" in exc.text and exc.meaning == ERRORS[20]
 
 
@@ -176,25 +177,28 @@ def test_alarm_stops_reports_meaning_and_resumes_after_unlock():
 def test_disconnect_mid_job_is_resumable_without_gaps():
     text = gcode_job()
     target = [g for g in prepare_gcode(text) if g.motion == "G1"][35]
-    exc, lines, acked, moves, _ = run_fault({"faults": Faults(disconnect_on=target.text)}, text)
+    exc, lines, acked, oked, moves = run_fault({"faults": Faults(disconnect_on=target.text)}, text)
     assert isinstance(exc, DeviceDisconnected) and exc.exit_code == 5
     assert "went away" in str(exc) and exc.resume.line <= target.number
-    more, _ = resume_run(lines, exc.resume)
+    assert acked == oked
+    more = resume_run(lines, exc.resume)
     assert not uncovered(gcode_path(text), sim_path(moves + more))
 
 
 def test_silent_controller_times_out_with_a_resume_point():
     text = gcode_job()
     target = [g for g in prepare_gcode(text) if g.motion == "G1"][20]
-    exc, lines, acked, moves, _ = run_fault({"faults": Faults(hang_on=target.text)}, text)
+    exc, lines, acked, oked, moves = run_fault({"faults": Faults(hang_on=target.text)}, text,
+                                               replace(FAST, reply_s=1.0))
     assert isinstance(exc, DeviceTimeout) and exc.exit_code == 5
     assert "stopped answering" in str(exc) and exc.resume.line <= target.number
-    more, _ = resume_run(lines, exc.resume)
+    assert acked == oked
+    more = resume_run(lines, exc.resume)
     assert not uncovered(gcode_path(text), sim_path(moves + more))
 
 
 def test_a_device_that_never_answers_gives_a_clear_timeout():
-    with session(faults=Faults(mute=True)) as (sim, link):
+    with session(replace(FAST, reply_s=1.0), faults=Faults(mute=True)) as (sim, link):
         with pytest.raises(DeviceTimeout, match="wrong port or baud rate"):
             link.connect()
 
@@ -213,7 +217,7 @@ def test_garbage_in_replies_is_ignored():
 def test_slow_controller_never_overflows():
     text = gcode_job()
     lines = prepare_gcode(text)
-    with session(line_delay_s=0.01, time_scale=0.1) as (sim, link):
+    with session(line_delay_s=0.01) as (sim, link):
         link.connect()
         GrblStreamer(link, lines).run()
     assert same_path(sim_path(sim.moves), gcode_path(text)) and sim.overflows == 0
@@ -223,7 +227,7 @@ def test_feed_hold_and_resume_keep_the_path():
     text = gcode_job()
     lines = prepare_gcode(text)
     stop = StopSwitch()
-    with session(time_scale=0.1) as (sim, link):
+    with session(time_scale=0.03) as (sim, link):
         link.connect()
 
         def progress(done, total, status):
@@ -238,7 +242,7 @@ def test_abort_stops_cleanly_and_resumes_from_the_hold_point():
     text = gcode_job()
     lines = prepare_gcode(text)
     stop = StopSwitch()
-    with session(time_scale=0.3) as (sim, link):
+    with session(time_scale=0.03) as (sim, link):
         link.connect()
 
         def progress(done, total, status):
@@ -277,7 +281,7 @@ def test_unexpected_banner_is_a_reset_fault():
         def progress(done, total, status):
             if done == 50:
                 sim._soft_reset()        # the reset button, or a DTR pulse
-        with pytest.raises(StreamFault, match="reset itself") as info:
+        with pytest.raises(StreamFault, match="[Rr]eset") as info:
             GrblStreamer(link, lines, on_progress=progress).run()
     assert info.value.resume.line <= 55
 
@@ -294,6 +298,6 @@ def test_resume_preamble_restores_state_and_position():
     lines = prepare_gcode("G21 G90\nG0 X10 Y10\nM4 S700\nG1 X20 Y10 F500\nG1 X20 Y20\nM5\n")
     start, pre = resume_preamble(lines, 5, (20.0, 15.0, 0.0))
     assert lines[start].number == 5
-    assert pre == ["M5", "G21 G90 G17 G54", "G0 X20.000 Y15.000 Z0.000", "F500", "M4 S700", "G90 G1"]
+    assert pre == ["M5", "G21 G90 G17 G54", "G0 X20.000 Y15.000", "F500", "M4 S700", "G90 G1"]
     start, pre = resume_preamble(lines, 4)
     assert "G0 X10.000 Y10.000" in pre

@@ -35,6 +35,7 @@ BANNER = f"Grbl {VERSION} ['$' for help]"
 RX_USABLE = 127
 PLANNER_BLOCKS = 15
 LINE_STORED_MAX = 79            # LINE_BUFFER_SIZE 80 minus the terminator
+EEPROM_WRITE_S = 0.02           # a setting write stalls the AVR (and its serial RX) this long
 
 DEFAULT_SETTINGS = {
     0: "10", 1: "25", 2: "0", 3: "0", 4: "0", 5: "0", 6: "0", 10: "1", 11: "0.010", 12: "0.002",
@@ -164,11 +165,14 @@ class GrblSim(SimDevice):
                 if len(self._rx) >= RX_USABLE:
                     self.overflows += 1
                     return
+                if byte in (10, 13) and self._rx.startswith(b"$") and b"=" in self._rx:
+                    # GRBL runs a setting write as soon as its line ends: EEPROM from now
+                    self._eeprom_until = time.monotonic() + EEPROM_WRITE_S
                 self._rx.append(byte)
                 self.max_rx = max(self.max_rx, len(self._rx))
                 self._cond.notify_all()
 
-    def _say(self, text: str, *, noise: bool = True) -> None:
+    def _say(self, text: str, *, noise: bool = True, on_sent=None) -> None:
         if self.faults.mute or self._hung or not self.connected:
             return
         data = (text + "\r\n").encode("ascii")
@@ -178,7 +182,7 @@ class GrblSim(SimDevice):
                 junk = bytes(self._rng.choice([*range(0x80, 0x100), 0x00, 0x07, 0x1B, 0x7F])
                              for _ in range(self._rng.randint(1, 8)))
                 data = junk + (b"\r\n" if self._rng.random() < 0.5 else b"") + data
-        self.send(data)
+        self.send(data, on_sent)
 
     def _report(self) -> str:
         with self._cond:
@@ -278,8 +282,8 @@ class GrblSim(SimDevice):
             with self._cond:
                 if reply is None or gen != self._gen:
                     continue                 # flushed by a reset while it was being handled
-            self.replies.append((raw.strip(), reply))
-            self._say(reply)
+            entry = (raw.strip(), reply)
+            self._say(reply, on_sent=lambda entry=entry: self.replies.append(entry))
 
     def _line(self, raw: str, gen: int) -> str | None:
         text = raw.strip()
@@ -291,7 +295,7 @@ class GrblSim(SimDevice):
                 self._gen += 1
                 self._planner.clear()
                 self._running_block = None
-            self.disconnect()
+            self.pull_cable()
             return None
         if text and text == self.faults.hang_on:
             self.events.append(f"hang at {text!r}")
@@ -400,8 +404,7 @@ class GrblSim(SimDevice):
         if cmd == "C":
             if self._state == "Check":
                 self._say("[MSG:Disabled]")
-                self.replies.append(("$C", "ok"))
-                self._say("ok")
+                self._say("ok", on_sent=lambda: self.replies.append(("$C", "ok")))
                 self._soft_reset()
                 return None
             if self._state != "Idle":
@@ -437,9 +440,8 @@ class GrblSim(SimDevice):
                 return "error:2"
             if self._state not in ("Idle", "Alarm"):
                 return "error:8"
-            self._eeprom_until = time.monotonic() + 0.02      # the AVR stops listening meanwhile
-            self.settings[int(key)] = value
-            time.sleep(0.02)
+            self.settings[int(key)] = value          # the AVR stopped listening at the LF
+            time.sleep(max(0.0, self._eeprom_until - time.monotonic()))
             return "ok"
         return "error:3"
 

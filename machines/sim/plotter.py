@@ -201,5 +201,5 @@ class PlotterSim(SimDevice):
                 self._busy = False
                 self._cond.notify_all()
             if self.faults.disconnect_after is not None and done >= self.faults.disconnect_after:
-                self.disconnect()
+                self.pull_cable()
                 return

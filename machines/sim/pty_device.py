@@ -39,7 +39,7 @@ class SimDevice:
         self._fd: int | None = None
         self._keep: list[int] = []        # fds to close at the end (the pty's slave copy)
         self._threads: list[threading.Thread] = []
-        self._tx: deque[tuple[float, bytes]] = deque()
+        self._tx: deque[tuple] = deque()      # (time it may leave, bytes, on_sent)
         self._tx_cond = threading.Condition()
         self._held = False
         self._slack = 0
@@ -54,10 +54,11 @@ class SimDevice:
     def on_start(self) -> None:
         """Called once the wire is up (a power-on banner goes here)."""
 
-    def send(self, data: bytes) -> None:
-        """Queue bytes to the host; they leave at the baud rate after the latency."""
+    def send(self, data: bytes, on_sent=None) -> None:
+        """Queue bytes to the host; they leave at the baud rate after the latency, and
+        `on_sent()` runs once they are written to the host's end."""
         with self._tx_cond:
-            self._tx.append((time.monotonic() + self.latency_s, bytes(data)))
+            self._tx.append((time.monotonic() + self.latency_s, bytes(data), on_sent))
             self._tx_cond.notify()
 
     def send_now(self, data: bytes) -> None:
@@ -112,6 +113,15 @@ class SimDevice:
         self.spawn(self._rx_loop, "sim-rx")
         self.spawn(self._tx_loop, "sim-tx")
         self.on_start()
+
+    def pull_cable(self, grace_s: float = 0.05) -> None:
+        """A fault: replies already on their way get through, then the cable goes."""
+        deadline = time.monotonic() + 1.0
+        with self._tx_cond:
+            while self._tx and time.monotonic() < deadline:
+                self._tx_cond.wait(0.01)
+        time.sleep(grace_s)                       # the host reads what it was sent
+        self.disconnect()
 
     def disconnect(self) -> None:
         """The cable is pulled: the host's next read or write fails."""
@@ -193,16 +203,21 @@ class SimDevice:
                     self._tx_cond.wait(0.05)
                 if not self.running:
                     return
-                ready_at, data = self._tx.popleft()
+                ready_at, data, on_sent = self._tx[0]
             clock = max(clock, ready_at) + len(data) * self.byte_s
             delay = clock - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            if self.connected:
-                try:
-                    os.write(self._fd, data)      # a host that does not read loses replies
-                except BlockingIOError:
-                    self.tx_lost += len(data)
+            with self._tx_cond:
+                self._tx.popleft()
+                if self.connected:
+                    try:
+                        os.write(self._fd, data)      # a host that does not read loses replies
+                        if on_sent is not None:
+                            on_sent()
+                    except BlockingIOError:
+                        self.tx_lost += len(data)
+                self._tx_cond.notify_all()
 
 
 class SimTransport(Transport):

@@ -1,0 +1,982 @@
+"""Scan check of a built object (paper section 5.3, table 1): read a scan, clean it, localise it
+against the CAD surface, and measure the distance of every kept scan point to that surface.
+
+Units and frames: everything here is in mm. A scan is read in its own units and multiplied by
+`scale` (1 for mm, 1000 for metres); `check_scale` refuses a scan whose size says it is in other
+units. `Registration.transform` is the 4x4 rigid motion that maps (scaled) scan coordinates into
+the CAD frame: p_cad = R p_scan + t. Signed distances are positive on the side the CAD normal
+r_u x r_v points to (outward for the ellipsoid); an open surface (hood) has no inside, so the
+sign only says which side of the sheet a point is on.
+
+The steps, each a pure function (open3d is imported only inside them, and only here and in the
+other scan modules):
+
+- `read_scan`: PLY / PCD (open3d), XYZ / PTS / TXT / CSV / ASC text (numpy), meshes (trimesh:
+  the vertices; a coarse mesh is sampled on its faces).
+- `clean_scan`: drop non-finite points, then statistical outliers (open3d, on a spatially
+  sorted copy: sorting makes the neighbour search several times faster on unordered clouds).
+- `prepare_cad`: a fine tessellation carrying (u, v) per vertex, and an area-uniform sample of
+  the exact surface with exact normals (the ICP target, and at the registration voxel, the
+  FPFH target).
+- `localise`: global registration by FPFH features and RANSAC, then point-to-plane ICP with a
+  Tukey loss, coarse to fine. The RANSAC is ours (numpy, seeded): open3d's multi-threaded
+  RANSAC gives different poses from run to run even with `open3d.utility.random.seed`
+  (isl-org/Open3D issues 6169 and 7475), and the tests must be deterministic.
+- `signed_distances`: closest point on the tessellation (open3d RaycastingScene), then a
+  Gauss-Newton projection onto the exact parametric surface from the hit's (u, v), which is
+  interpolated from the triangle's vertices by the hit's barycentric coordinates.
+- `e_d`: E_D max / ave / 95th percentile as % of the CAD bounding-box diagonal (table 1).
+
+Large clouds are processed in chunks of `TOL.chunk` points so a 10^6-point check stays well
+under 2 GiB.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import GeometryError, InputFileError, PipelineError
+from .geometry.surface import Surface
+
+
+# ---------------------------------------------------------------- tolerances and errors
+
+@dataclass(frozen=True)
+class ScanTolerances:
+    """Every threshold of the scan check in one place. Lengths given "in voxels" are multiples
+    of the registration voxel, which is `voxel_fraction` of the CAD bounding-box diagonal."""
+    voxel_fraction: float = 0.01
+    sor_neighbors: int = 20               # statistical outlier removal: neighbours per point
+    sor_std_ratio: float = 3.0            # ... and the cut, in standard deviations of the mean
+    normal_radius_voxels: float = 2.0
+    normal_max_nn: int = 30
+    # FPFH scales, coarse first: (downsampling voxel in voxels, feature radius in that voxel).
+    # Smooth freeform surfaces give flat, uninformative histograms at a few voxels (every
+    # point looks alike); radii of a third of the object make them distinctive.
+    fpfh_scales: tuple[tuple[float, float], ...] = ((3.0, 10.0), (2.0, 10.0), (1.0, 5.0))
+    fpfh_max_nn: int = 400
+    global_accept_fitness: float = 0.9    # stop trying finer feature scales at this fitness
+    ransac_distance_voxels: float = 1.5   # inlier distance of a RANSAC hypothesis
+    ransac_edge_ratio: float = 0.9        # triangle edges must agree to this ratio
+    ransac_max_hypotheses: int = 60_000
+    ransac_batch: int = 2_000
+    ransac_confidence: float = 0.9999
+    ransac_candidates: int = 12           # best hypotheses scored on the whole cloud
+    # ICP levels: (downsampling voxel, max correspondence distance) in voxels, coarse to fine;
+    # the Tukey loss parameter of each level is its correspondence distance
+    icp_levels: tuple[tuple[float, float], ...] = ((1.0, 3.0), (0.5, 1.5), (0.25, 1.0))
+    icp_max_iterations: int = 80
+    icp_relative: float = 1e-9
+    min_fitness: float = 0.8              # final ICP fitness below this fails the check
+    far_fraction: float = 0.05            # |d| above this share of the diagonal: off the object
+    tessellation_fraction: float = 1 / 400   # edge length of the distance tessellation / diagonal
+    target_fraction: float = 1 / 400      # spacing of the dense ICP target sample / diagonal
+    newton_iterations: int = 8
+    newton_tolerance_mm: float = 1e-7
+    chunk: int = 200_000
+    # a scan in mm has a size (robust bbox diagonal) between these multiples of the CAD's
+    size_window: tuple[float, float] = (0.2, 1.6)
+    max_icp_points: int = 150_000         # cap on the finest ICP level's source points
+
+
+TOL = ScanTolerances()
+
+#: units a scan may be in, and the scale that converts them to mm
+UNIT_SCALES = {"metres": 1000.0, "decimetres": 100.0, "centimetres": 10.0, "inches": 25.4,
+               "micrometres": 0.001}
+
+
+class ScanUnitsError(InputFileError):
+    """A scan whose size says it is not in mm (or not at the scale given); names the scale."""
+
+    def __init__(self, message: str, suggested_scale: float | None = None):
+        self.suggested_scale = suggested_scale
+        super().__init__(message)
+
+
+class ScanCheckFailed(PipelineError, ValueError):
+    """The scan could not be matched to the CAD (fitness too low): the check failed.
+
+    Raised after the report (marked "passed": false) was written; `report` holds it.
+    """
+
+    exit_code = 3
+
+    def __init__(self, message: str, report: dict | None = None):
+        self.report = report
+        super().__init__(message)
+
+
+def _o3d():
+    """open3d, imported on first use with its console chatter limited to errors."""
+    import open3d as o3d
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    return o3d
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
+# ---------------------------------------------------------------- reading
+
+POINT_FORMATS = (".ply", ".pcd")
+TEXT_FORMATS = (".xyz", ".pts", ".txt", ".csv", ".asc", ".xyzn", ".xyzrgb")
+MESH_FORMATS = (".stl", ".obj", ".off", ".glb", ".gltf")
+#: a mesh with fewer vertices than this is sampled on its faces instead
+MESH_SAMPLE_BELOW = 20_000
+MESH_SAMPLES = 100_000
+
+
+@dataclass(frozen=True)
+class RawScan:
+    """Points as read (n, 3) float64, multiplied by `scale`; non-finite rows are kept."""
+    path: Path
+    points: np.ndarray
+    scale: float
+    source: str            # "points", "mesh vertices" or "mesh samples"
+
+
+def read_scan(path: str | Path, *, scale: float = 1.0, seed: int = 0) -> RawScan:
+    """Read a scan file into (n, 3) float64 points in mm (the file's numbers times `scale`).
+
+    Raises InputFileError (one line, naming the file) when the file is missing, unreadable,
+    of an unknown format or holds no points.
+    """
+    path = Path(path)
+    shown = _shown(path)
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputFileError(f"{shown}: scale must be a finite number > 0, got {scale!r}")
+    if not path.is_file():
+        raise InputFileError(f"{shown}: no such scan file")
+    try:
+        size = path.stat().st_size
+        with path.open("rb"):
+            pass
+    except OSError as exc:
+        raise InputFileError(f"{shown}: cannot read: {exc.strerror or exc}") from None
+    if size == 0:
+        raise InputFileError(f"{shown}: the file is empty (no points)")
+    ext = path.suffix.lower()
+    source = "points"
+    if ext == ".ply":
+        points, faces = _read_ply(path, shown, seed)
+        if faces:
+            source = faces
+    elif ext == ".pcd":
+        points = _read_o3d_points(path, shown, "PCD")
+    elif ext in TEXT_FORMATS:
+        points = _read_text(path, shown)
+    elif ext in MESH_FORMATS:
+        points, source = _read_mesh(path, shown, seed)
+    else:
+        known = ", ".join(POINT_FORMATS + TEXT_FORMATS + MESH_FORMATS)
+        raise InputFileError(f"{shown}: unknown scan format {ext or '(no extension)'!r}; use one of {known}")
+    if points.shape[0] == 0:
+        raise InputFileError(f"{shown}: the file holds no points")
+    if scale != 1.0:
+        points *= scale
+    return RawScan(path=path, points=points, scale=float(scale), source=source)
+
+
+def _ply_header(path: Path, shown: str) -> dict:
+    """{'format', 'vertices', 'faces'} from a PLY header; InputFileError if it is not one."""
+    with path.open("rb") as fh:
+        head = fh.read(65536)
+    if not head.startswith(b"ply"):
+        raise InputFileError(f"{shown}: not a PLY file (it does not start with 'ply')")
+    end = head.find(b"end_header")
+    if end < 0:
+        raise InputFileError(f"{shown}: PLY header has no end_header line (truncated or corrupt)")
+    info = {"format": None, "vertices": 0, "faces": 0}
+    for raw in head[:end].decode("ascii", "replace").splitlines():
+        words = raw.split()
+        if len(words) >= 2 and words[0] == "format":
+            info["format"] = words[1]
+        if len(words) == 3 and words[0] == "element" and words[1] in ("vertex", "face"):
+            try:
+                info["vertices" if words[1] == "vertex" else "faces"] = int(words[2])
+            except ValueError:
+                raise InputFileError(f"{shown}: PLY header: bad element count {raw.strip()!r}") from None
+    return info
+
+
+def _read_ply(path: Path, shown: str, seed: int) -> tuple[np.ndarray, str | None]:
+    info = _ply_header(path, shown)
+    if info["vertices"] == 0:
+        raise InputFileError(f"{shown}: the PLY file holds no points (element vertex 0)")
+    if info["faces"] and info["vertices"] < MESH_SAMPLE_BELOW:
+        points, source = _read_mesh(path, shown, seed)
+        return points, source
+    points = _read_o3d_points(path, shown, "PLY")
+    if points.shape[0] != info["vertices"]:
+        raise InputFileError(f"{shown}: PLY file is truncated or corrupt: header says "
+                             f"{info['vertices']} points, {points.shape[0]} could be read")
+    return points, ("mesh vertices" if info["faces"] else None)
+
+
+def _read_o3d_points(path: Path, shown: str, kind: str) -> np.ndarray:
+    o3d = _o3d()
+    try:
+        cloud = o3d.io.read_point_cloud(str(path), format="auto", remove_nan_points=False,
+                                        remove_infinite_points=False)
+    except Exception as exc:  # open3d raises RuntimeError with C++ text on some failures
+        raise InputFileError(f"{shown}: cannot read as {kind}: {str(exc).splitlines()[0]}") from None
+    points = np.asarray(cloud.points, dtype=np.float64)
+    if points.shape[0] == 0:
+        raise InputFileError(f"{shown}: cannot read any points as {kind} (empty, truncated or corrupt)")
+    return points.copy()
+
+
+def _read_text(path: Path, shown: str) -> np.ndarray:
+    """x y z (and any further columns, ignored) per line; PTS count lines and headers skipped."""
+    skip, delimiter = 0, None
+    try:
+        with path.open("r", encoding="utf-8", errors="strict") as fh:
+            for line in fh:
+                stripped = line.strip()
+                if not stripped or stripped.startswith(("#", "//")):
+                    skip += 1
+                    continue
+                delimiter = "," if "," in stripped else (";" if ";" in stripped else None)
+                fields = stripped.replace(",", " ").replace(";", " ").split()
+                if len(fields) == 1 or not _numeric(fields[0]):   # PTS count line or a header
+                    skip += 1
+                    continue
+                if len(fields) < 3:
+                    raise InputFileError(f"{shown}: line {skip + 1}: expected at least 3 numbers "
+                                         f"(x y z), got {stripped[:60]!r}")
+                break
+    except UnicodeDecodeError:
+        raise InputFileError(f"{shown}: not a text point file (binary content)") from None
+    try:
+        data = np.loadtxt(path, usecols=(0, 1, 2), skiprows=skip, delimiter=delimiter,
+                          comments=("#", "//"), dtype=np.float64, ndmin=2)
+    except (ValueError, IndexError) as exc:
+        raise InputFileError(f"{shown}: not a point list of x y z numbers: "
+                             f"{str(exc).splitlines()[0]}") from None
+    return data.reshape(-1, 3)
+
+
+def _numeric(word: str) -> bool:
+    try:
+        float(word)
+        return True
+    except ValueError:
+        return False
+
+
+def _read_mesh(path: Path, shown: str, seed: int) -> tuple[np.ndarray, str]:
+    import trimesh
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:
+        raise InputFileError(f"{shown}: cannot read as a mesh: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.empty((0, 3))), dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(getattr(loaded, "faces", np.empty((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if vertices.shape[0] == 0:
+        raise InputFileError(f"{shown}: the mesh holds no vertices")
+    if faces.shape[0] and vertices.shape[0] < MESH_SAMPLE_BELOW:
+        good = np.isfinite(vertices).all(axis=1)
+        faces = faces[good[faces].all(axis=1)]
+        if faces.shape[0]:
+            return _sample_triangles(vertices, faces, MESH_SAMPLES, np.random.default_rng(seed)), "mesh samples"
+    return vertices.copy(), "mesh vertices"
+
+
+def _sample_triangles(vertices: np.ndarray, faces: np.ndarray, n: int, rng) -> np.ndarray:
+    """n points spread uniformly by area over the triangles (n, 3)."""
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    if not area.sum() > 0:
+        return vertices.copy()
+    tri = rng.choice(len(faces), size=n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    return ((1 - r1)[:, None] * a[tri] + (r1 * (1 - r2))[:, None] * b[tri]
+            + (r1 * r2)[:, None] * c[tri])
+
+
+# ---------------------------------------------------------------- cleaning
+
+@dataclass(frozen=True)
+class CleanScan:
+    """The kept points (n, 3) float64, spatially sorted, and what was dropped."""
+    points: np.ndarray
+    n_read: int
+    n_nonfinite: int
+    n_outliers: int
+
+    @property
+    def n_kept(self) -> int:
+        return int(self.points.shape[0])
+
+
+def spatial_order(points: np.ndarray, cell: float) -> np.ndarray:
+    """Indices that sort points by their cell on a grid of size `cell` (x, then y, then z)."""
+    lo = points.min(axis=0)
+    idx = np.floor((points - lo) / cell).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    return np.argsort(key, kind="stable")
+
+
+def clean_scan(raw: RawScan, *, cell_mm: float, tol: ScanTolerances = TOL) -> CleanScan:
+    """Drop non-finite points and statistical outliers (mean distance to `tol.sor_neighbors`
+    neighbours above the mean of all by `tol.sor_std_ratio` standard deviations).
+
+    `cell_mm` (about the registration voxel) is the grid used to sort the points in space.
+    """
+    pts = raw.points
+    n_read = int(pts.shape[0])
+    finite = np.isfinite(pts).all(axis=1)
+    n_bad = int(n_read - finite.sum())
+    pts = pts[finite] if n_bad else pts
+    shown = _shown(raw.path)
+    if pts.shape[0] == 0:
+        raise InputFileError(f"{shown}: all {n_read} points are NaN or infinite")
+    if pts.shape[0] < 4 * tol.sor_neighbors:
+        raise InputFileError(f"{shown}: only {pts.shape[0]} finite points; a scan check needs at "
+                             f"least {4 * tol.sor_neighbors}")
+    pts = pts[spatial_order(pts, cell_mm)]
+    o3d = _o3d()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    _, kept = cloud.remove_statistical_outlier(nb_neighbors=tol.sor_neighbors, std_ratio=tol.sor_std_ratio)
+    del cloud
+    kept = np.asarray(kept, dtype=np.int64)
+    n_out = int(pts.shape[0] - kept.size)
+    if n_out:
+        pts = pts[np.sort(kept)]
+    return CleanScan(points=np.ascontiguousarray(pts), n_read=n_read, n_nonfinite=n_bad, n_outliers=n_out)
+
+
+def robust_diagonal(points: np.ndarray, q: float = 0.5) -> float:
+    """Bounding-box diagonal of the points between the q-th and (100-q)-th percentiles per axis."""
+    sample = points if points.shape[0] <= 200_000 else points[:: points.shape[0] // 200_000 + 1]
+    lo, hi = np.percentile(sample, [q, 100 - q], axis=0)
+    return float(np.linalg.norm(hi - lo))
+
+
+def check_scale(points: np.ndarray, cad_diag_mm: float, *, scale: float, shown: str,
+                tol: ScanTolerances = TOL) -> float:
+    """The scan's size relative to the CAD's (robust diagonals); raise if it is not in mm.
+
+    A scan in metres is 1000 times too small: ScanUnitsError names the units and the scale
+    that fixes it (relative to the `scale` already applied).
+    """
+    ratio = robust_diagonal(points) / cad_diag_mm
+    lo, hi = tol.size_window
+    if lo <= ratio <= hi:
+        return ratio
+    fits = [(abs(math.log(ratio * f)), unit, f) for unit, f in UNIT_SCALES.items()
+            if lo <= ratio * f <= hi]
+    size = robust_diagonal(points) / scale
+    if fits:
+        _, unit, factor = min(fits)
+        suggested = scale * factor
+        raise ScanUnitsError(
+            f"{shown}: the scan looks like it is in {unit}, not mm: its size is {size:.4g} against "
+            f"the CAD's {cad_diag_mm:.4g} mm (x{ratio:.3g}); run again with scale {suggested:g} "
+            f"(--scale {suggested:g})", suggested_scale=suggested)
+    raise ScanUnitsError(
+        f"{shown}: the scan's size ({size:.4g} in its units) is {ratio:.3g} times the CAD's "
+        f"{cad_diag_mm:.4g} mm, which no common unit explains: a different object, or give "
+        f"the scale from scan units to mm with --scale")
+
+
+# ---------------------------------------------------------------- CAD side
+
+@dataclass(frozen=True)
+class Tessellation:
+    """Triangles over a parameter grid: vertices (nv, 3) mm, triangles (nt, 3) int32 (oriented
+    like r_u x r_v), uv (nv, 2) parameters per vertex (periodic seams duplicated, so (u, v)
+    interpolates continuously across every triangle)."""
+    vertices: np.ndarray
+    triangles: np.ndarray
+    uv: np.ndarray
+    shape: tuple[int, int]     # (nv, nu) grid
+
+
+def _grid_counts(surface: Surface, edge_mm: float, max_vertices: int) -> tuple[int, int]:
+    """Grid sizes (nu, nv) whose longest parameter-line steps are about `edge_mm`."""
+    d = surface.domain
+    m = 33
+    uu, vv = np.meshgrid(np.linspace(d.u0, d.u1, m), np.linspace(d.v0, d.v1, m))
+    pts = surface.points(uu.ravel(), vv.ravel()).reshape(m, m, 3)
+    len_u = np.linalg.norm(np.diff(pts, axis=1), axis=2).sum(axis=1).max()   # along u, per row
+    len_v = np.linalg.norm(np.diff(pts, axis=0), axis=2).sum(axis=0).max()
+    nu = int(np.clip(math.ceil(len_u / edge_mm) + 1, 8, 4000))
+    nv = int(np.clip(math.ceil(len_v / edge_mm) + 1, 8, 4000))
+    if nu * nv > max_vertices:
+        f = math.sqrt(max_vertices / (nu * nv))
+        nu, nv = max(8, int(nu * f)), max(8, int(nv * f))
+    return nu, nv
+
+
+def tessellate(surface: Surface, edge_mm: float, *, max_vertices: int = 600_000) -> Tessellation:
+    """A grid tessellation of the whole domain with edges of about `edge_mm` (mm)."""
+    nu, nv = _grid_counts(surface, edge_mm, max_vertices)
+    d = surface.domain
+    us, vs = np.linspace(d.u0, d.u1, nu), np.linspace(d.v0, d.v1, nv)
+    uu, vv = np.meshgrid(us, vs)                      # (nv, nu)
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    # evaluate without wrapping so the seam column keeps u = u1 (same point as u0)
+    vertices = np.empty((uv.shape[0], 3))
+    for k in range(0, uv.shape[0], TOL.chunk):
+        vertices[k:k + TOL.chunk] = surface.points(uv[k:k + TOL.chunk, 0], uv[k:k + TOL.chunk, 1])
+    i, j = np.meshgrid(np.arange(nu - 1), np.arange(nv - 1))
+    a = (j * nu + i).ravel()
+    b, c, e = a + 1, a + nu + 1, a + nu
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]).astype(np.int32)
+    # drop the degenerate triangles of collapsed rows (the ellipsoid's poles)
+    p0, p1, p2 = vertices[tris[:, 0]], vertices[tris[:, 1]], vertices[tris[:, 2]]
+    area2 = np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
+    tris = tris[area2 > 1e-12 * edge_mm * edge_mm]
+    return Tessellation(vertices=vertices, triangles=tris, uv=uv, shape=(nv, nu))
+
+
+def unit_normals(der) -> np.ndarray:
+    """(n, 3) unit r_u x r_v; rows where the metric degenerates are NaN."""
+    n = np.cross(der.r_u, der.r_v)
+    length = np.linalg.norm(n, axis=1)
+    scale = np.linalg.norm(der.r_u, axis=1) * np.linalg.norm(der.r_v, axis=1)
+    good = length > 1e-9 * np.maximum(scale, 1e-300)
+    out = np.full_like(n, np.nan)
+    out[good] = n[good] / length[good, None]
+    return out
+
+
+def sample_surface(surface: Surface, tess: Tessellation, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n points spread uniformly by area on the exact surface: (points, normals, uv), each (n, *).
+
+    Triangles are picked in proportion to their area, a point inside by uniform barycentric
+    coordinates, and its interpolated (u, v) evaluated on the exact surface.
+    """
+    V, F, UV = tess.vertices, tess.triangles, tess.uv
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    tri = rng.choice(F.shape[0], size=n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+    uv = np.einsum("nk,nkj->nj", w, UV[F[tri]])
+    points = np.empty((n, 3))
+    normals = np.empty((n, 3))
+    for k in range(0, n, TOL.chunk):
+        der = surface.evaluate(uv[k:k + TOL.chunk, 0], uv[k:k + TOL.chunk, 1], order=1)
+        points[k:k + TOL.chunk] = der.r
+        normals[k:k + TOL.chunk] = unit_normals(der)
+    bad = ~np.isfinite(normals).all(axis=1)
+    if bad.any():   # a sample exactly at a pole: use its triangle's normal
+        fn = np.cross(V[F[tri[bad], 1]] - V[F[tri[bad], 0]], V[F[tri[bad], 2]] - V[F[tri[bad], 0]])
+        normals[bad] = fn / np.linalg.norm(fn, axis=1, keepdims=True)
+    return points, normals, uv
+
+
+@dataclass
+class CadModel:
+    """The CAD surface prepared for localisation and distances (all mm, CAD frame)."""
+    surface: Surface
+    diag_mm: float
+    voxel_mm: float
+    tessellation: Tessellation
+    target_points: np.ndarray      # (m, 3) dense area-uniform sample (ICP target)
+    target_normals: np.ndarray     # (m, 3) exact unit normals there
+    area_mm2: float
+    _scene: object = field(default=None, repr=False)
+    _target_cloud: object = field(default=None, repr=False)
+    _fpfh: dict = field(default_factory=dict, repr=False)
+
+    def scene(self):
+        """open3d RaycastingScene of the tessellation (built once)."""
+        if self._scene is None:
+            o3d = _o3d()
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(self.tessellation.vertices.astype(np.float32)),
+                                o3d.core.Tensor(self.tessellation.triangles.astype(np.uint32)))
+            self._scene = scene
+        return self._scene
+
+    def target_cloud(self):
+        """The dense target as an open3d PointCloud with normals."""
+        if self._target_cloud is None:
+            o3d = _o3d()
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.target_points))
+            cloud.normals = o3d.utility.Vector3dVector(self.target_normals)
+            self._target_cloud = cloud
+        return self._target_cloud
+
+    def fpfh_target(self, voxel_mm: float, radius_mm: float, tol: ScanTolerances = TOL):
+        """(points (k, 3), features with normals n (k, 33), features with -n) of the CAD
+        downsampled at `voxel_mm`, FPFH over `radius_mm` (cached per scale)."""
+        key = (round(voxel_mm, 9), round(radius_mm, 9))
+        if key not in self._fpfh:
+            o3d = _o3d()
+            down = self.target_cloud().voxel_down_sample(voxel_mm)
+            normals = np.asarray(down.normals)
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-300
+            down.normals = o3d.utility.Vector3dVector(normals)
+            plus = _fpfh(down, radius_mm, tol)
+            down.normals = o3d.utility.Vector3dVector(-normals)
+            minus = _fpfh(down, radius_mm, tol)
+            self._fpfh[key] = (np.asarray(down.points).copy(), plus, minus)
+        return self._fpfh[key]
+
+
+def prepare_cad(surface: Surface, diag_mm: float, *, seed: int = 0, tol: ScanTolerances = TOL) -> CadModel:
+    """Tessellate the CAD surface and sample it for the registration target."""
+    tess = tessellate(surface, diag_mm * tol.tessellation_fraction)
+    V, F = tess.vertices, tess.triangles
+    area = float(0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum())
+    spacing = diag_mm * tol.target_fraction
+    n = int(np.clip(area / spacing ** 2, 5_000, 400_000))
+    points, normals, _ = sample_surface(surface, tess, n, np.random.default_rng(seed))
+    return CadModel(surface=surface, diag_mm=diag_mm, voxel_mm=diag_mm * tol.voxel_fraction,
+                    tessellation=tess, target_points=points, target_normals=normals, area_mm2=area)
+
+
+def _fpfh(cloud, radius_mm: float, tol: ScanTolerances) -> np.ndarray:
+    o3d = _o3d()
+    feature = o3d.pipelines.registration.compute_fpfh_feature(
+        cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=radius_mm, max_nn=tol.fpfh_max_nn))
+    return np.asarray(feature.data).T.copy()     # (k, 33)
+
+
+# ---------------------------------------------------------------- localisation
+
+@dataclass(frozen=True)
+class StepResult:
+    """One registration step: transform scan -> CAD (4, 4), fitness in [0, 1] (share of the
+    step's source points with a CAD point within `max_corr_mm`), inlier RMSE in mm."""
+    transform: np.ndarray
+    fitness: float
+    inlier_rmse_mm: float
+    max_corr_mm: float
+    seconds: float
+    details: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"fitness": self.fitness, "inlier_rmse_mm": self.inlier_rmse_mm,
+                "max_corr_mm": self.max_corr_mm, "transform": self.transform.tolist(),
+                "seconds": round(self.seconds, 4), **self.details}
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Global step (None when an initial pose was given) and the ICP refinement."""
+    global_step: StepResult | None
+    icp: StepResult
+    levels: list[dict]
+
+    @property
+    def transform(self) -> np.ndarray:
+        return self.icp.transform
+
+
+def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(n, 3) points moved by the 4x4 rigid transform."""
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def _down_with_normals(points: np.ndarray, voxel: float, tol: ScanTolerances, *, orient: bool):
+    o3d = _o3d()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    down = cloud.voxel_down_sample(voxel)
+    del cloud
+    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+        radius=tol.normal_radius_voxels * voxel, max_nn=tol.normal_max_nn))
+    if orient and len(down.points) > 3:
+        try:
+            down.orient_normals_consistent_tangent_plane(12)
+        except RuntimeError:  # too few points or a disconnected graph: keep open3d's signs
+            pass
+    return down
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rigid transforms (b, 4, 4) that best map src (b, k, 3) onto dst (b, k, 3)."""
+    cs, cd = src.mean(axis=1), dst.mean(axis=1)
+    h = np.einsum("bki,bkj->bij", src - cs[:, None], dst - cd[:, None])
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("bji,bkj->bik", vt, u)))   # det(V U^T)
+    d[d == 0] = 1.0
+    vt[:, 2, :] *= d[:, None]
+    rot = np.einsum("bji,bkj->bik", vt, u)                           # V D U^T
+    out = np.zeros((src.shape[0], 4, 4))
+    out[:, :3, :3] = rot
+    out[:, :3, 3] = cd - np.einsum("bij,bj->bi", rot, cs)
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _feature_matches(fs: np.ndarray, ft: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j): nearest target feature of each source feature, mutual pairs when enough."""
+    from scipy.spatial import cKDTree
+    _, j = cKDTree(ft).query(fs, k=1, workers=-1)
+    _, back = cKDTree(fs).query(ft, k=1, workers=-1)
+    i = np.arange(fs.shape[0])
+    mutual = back[j] == i
+    if mutual.sum() >= 30:
+        return i[mutual], j[mutual]
+    return i, j
+
+
+def _ransac(src: np.ndarray, tgt: np.ndarray, pairs: tuple[np.ndarray, np.ndarray], *,
+            threshold: float, min_edge: float, rng, tol: ScanTolerances) -> tuple[np.ndarray, int, int]:
+    """Best hypotheses (c, 4, 4) from triples of feature matches, their match-inlier counts, and
+    the number of hypotheses tried. Each triple must keep its edge lengths (ratio check) and span
+    a triangle; a hypothesis scores the matches it maps within `threshold`."""
+    cs, ct = src[pairs[0]], tgt[pairs[1]]
+    m = cs.shape[0]
+    if m < 3:
+        return np.zeros((0, 4, 4)), np.zeros(0, int), 0
+    best_t: list[np.ndarray] = []
+    best_c: list[np.ndarray] = []
+    tried, best = 0, 0
+    needed = tol.ransac_max_hypotheses
+    thr2 = threshold * threshold
+    while tried < min(needed, tol.ransac_max_hypotheses):
+        idx = rng.integers(0, m, size=(tol.ransac_batch, 3))
+        tried += tol.ransac_batch
+        s, t = cs[idx], ct[idx]                                   # (b, 3, 3)
+        es = np.linalg.norm(s - s[:, [1, 2, 0]], axis=2)
+        et = np.linalg.norm(t - t[:, [1, 2, 0]], axis=2)
+        ok = (np.minimum(es, et) >= tol.ransac_edge_ratio * np.maximum(es, et)).all(axis=1)
+        ok &= (es > min_edge).all(axis=1)
+        ok &= np.linalg.norm(np.cross(s[:, 1] - s[:, 0], s[:, 2] - s[:, 0]), axis=1) > min_edge ** 2
+        if not ok.any():
+            continue
+        hyp = _kabsch(s[ok], t[ok])
+        moved = np.einsum("bij,mj->bmi", hyp[:, :3, :3], cs) + hyp[:, None, :3, 3]
+        counts = (((moved - ct[None]) ** 2).sum(axis=2) < thr2).sum(axis=1)
+        best_t.append(hyp)
+        best_c.append(counts)
+        # keep the pool small: the best candidates so far
+        all_t, all_c = np.concatenate(best_t), np.concatenate(best_c)
+        top = np.argsort(-all_c, kind="stable")[: tol.ransac_candidates * 4]
+        best_t, best_c = [all_t[top]], [all_c[top]]
+        best = int(all_c[top[0]])
+        w = best / m
+        if w > 0:
+            needed = math.log(1 - tol.ransac_confidence) / math.log(max(1e-12, 1 - w ** 3)) * 2
+    if not best_t:
+        return np.zeros((0, 4, 4)), np.zeros(0, int), tried
+    return best_t[0], best_c[0], tried
+
+
+def _fitness(tree, points: np.ndarray, transform: np.ndarray, threshold: float) -> tuple[float, float]:
+    """(share of points within threshold of the target, RMSE of those distances) after moving."""
+    dist, _ = tree.query(apply_transform(transform, points), k=1, distance_upper_bound=threshold, workers=-1)
+    inl = np.isfinite(dist)
+    if not inl.any():
+        return 0.0, 0.0
+    return float(inl.mean()), float(np.sqrt(np.mean(dist[inl] ** 2)))
+
+
+def _pca_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centroid (3,), principal axes as columns (3, 3), largest variance first, right-handed)."""
+    c = points.mean(axis=0)
+    w, vec = np.linalg.eigh(np.cov((points - c).T))
+    vec = vec[:, ::-1]
+    if np.linalg.det(vec) < 0:
+        vec[:, 2] *= -1
+    return c, vec
+
+
+def _pca_candidates(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+    """The 4 proper rotations mapping the scan's principal frame onto the CAD's (4, 4, 4):
+    right for a scan of the whole object, whatever its pose; partial scans rely on features."""
+    cs, es = _pca_frame(src)
+    ct, et = _pca_frame(tgt)
+    out = []
+    for flip in ((1, 1, 1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1)):
+        rot = et @ np.diag(flip) @ es.T
+        m = np.eye(4)
+        m[:3, :3] = rot
+        m[:3, 3] = ct - rot @ cs
+        out.append(m)
+    return np.stack(out)
+
+
+def global_registration(points: np.ndarray, cad: CadModel, *, seed: int = 0,
+                        tol: ScanTolerances = TOL) -> StepResult:
+    """Pose of the scan from any start: FPFH features matched between scan and CAD, RANSAC over
+    triples of matches, at the scales of `tol.fpfh_scales` (coarse first), plus the principal
+    axes frames; every candidate is scored by its fitness on the scan downsampled at the
+    registration voxel, and the best one is kept.
+
+    The scan's normals are oriented consistently but their overall sign is unknown, so the
+    CAD's features are tried for both normal signs. Finer scales are tried only while the
+    best fitness is below `tol.global_accept_fitness`."""
+    from scipy.spatial import cKDTree
+    t0 = time.perf_counter()
+    voxel = cad.voxel_mm
+    cloud_pts = _down_points(points, voxel)
+    if cloud_pts.shape[0] < 10:
+        raise GeometryError(f"only {cloud_pts.shape[0]} scan points left at the registration voxel "
+                            f"{voxel:.3g} mm: the scan is too small or too sparse for this CAD")
+    tree = cKDTree(cad.target_points)
+    threshold = tol.ransac_distance_voxels * voxel
+    rng = np.random.default_rng(seed)
+
+    best, best_key, method = np.eye(4), (-1.0, 0.0), "none"
+    tried, scales_used = 0, []
+
+    def consider(candidates: np.ndarray, label: str) -> None:
+        nonlocal best, best_key, method
+        for hyp in candidates:
+            fit, rmse = _fitness(tree, cloud_pts, hyp, threshold)
+            if (fit, -rmse) > best_key:
+                best, best_key, method = hyp, (fit, -rmse), label
+
+    consider(_pca_candidates(cloud_pts, cad.target_points), "pca")
+    for scale_v, radius_v in tol.fpfh_scales:
+        if best_key[0] >= tol.global_accept_fitness:
+            break
+        v = scale_v * voxel
+        down = _down_with_normals(points, v, tol, orient=True)
+        src = np.asarray(down.points).copy()
+        if src.shape[0] < 10:
+            continue
+        fs = _fpfh(down, radius_v * v, tol)
+        tgt, ft_plus, ft_minus = cad.fpfh_target(v, radius_v * v, tol)
+        scales_used.append(round(v, 4))
+        for ft in (ft_plus, ft_minus):
+            pairs = _feature_matches(fs, ft)
+            hyp, _, n = _ransac(src, tgt, pairs, threshold=tol.ransac_distance_voxels * v,
+                                min_edge=2 * v, rng=rng, tol=tol)
+            tried += n
+            consider(hyp[: tol.ransac_candidates], f"fpfh_ransac@{v:.3g}mm")
+    fit, rmse = _fitness(tree, cloud_pts, best, threshold)
+    return StepResult(transform=best, fitness=fit, inlier_rmse_mm=rmse, max_corr_mm=threshold,
+                      seconds=time.perf_counter() - t0,
+                      details={"method": method, "hypotheses": tried, "feature_voxels_mm": scales_used,
+                               "points": int(cloud_pts.shape[0])})
+
+
+def _down_points(points: np.ndarray, voxel: float) -> np.ndarray:
+    o3d = _o3d()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(cloud.voxel_down_sample(voxel).points).copy()
+
+
+def refine_icp(points: np.ndarray, cad: CadModel, init: np.ndarray, *,
+               tol: ScanTolerances = TOL) -> tuple[StepResult, list[dict]]:
+    """Point-to-plane ICP with a Tukey loss, coarse to fine (`tol.icp_levels`), scan onto the
+    dense exact CAD sample. The final level's fitness and inlier RMSE are the check's figures."""
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    t0 = time.perf_counter()
+    transform = np.asarray(init, dtype=np.float64).copy()
+    target = cad.target_cloud()
+    levels = []
+    result = None
+    for voxel_v, corr_v in tol.icp_levels:
+        voxel, corr = voxel_v * cad.voxel_mm, corr_v * cad.voxel_mm
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        source = cloud.voxel_down_sample(voxel)
+        del cloud
+        n_src = len(source.points)
+        if n_src > tol.max_icp_points:   # evenly spaced in the (spatially sorted) order
+            source = source.select_by_index(
+                np.linspace(0, n_src - 1, tol.max_icp_points).astype(int).tolist())
+        result = reg.registration_icp(
+            source, target, corr, transform,
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=corr)),
+            reg.ICPConvergenceCriteria(relative_fitness=tol.icp_relative, relative_rmse=tol.icp_relative,
+                                       max_iteration=tol.icp_max_iterations))
+        transform = np.asarray(result.transformation).copy()
+        levels.append({"voxel_mm": voxel, "max_corr_mm": corr, "points": len(source.points),
+                       "fitness": float(result.fitness), "inlier_rmse_mm": float(result.inlier_rmse)})
+    last = levels[-1]
+    step = StepResult(transform=transform, fitness=last["fitness"], inlier_rmse_mm=last["inlier_rmse_mm"],
+                      max_corr_mm=last["max_corr_mm"], seconds=time.perf_counter() - t0,
+                      details={"method": "point_to_plane_tukey", "levels": len(levels)})
+    return step, levels
+
+
+def localise(points: np.ndarray, cad: CadModel, *, init: np.ndarray | None = None, seed: int = 0,
+             tol: ScanTolerances = TOL) -> Registration:
+    """Pose of the scan in the CAD frame: global registration (skipped when `init`, a 4x4
+    scan -> CAD transform near the truth, is given), then coarse-to-fine ICP."""
+    glob = None
+    if init is None:
+        glob = global_registration(points, cad, seed=seed, tol=tol)
+        init = glob.transform
+    icp, levels = refine_icp(points, cad, init, tol=tol)
+    return Registration(global_step=glob, icp=icp, levels=levels)
+
+
+# ---------------------------------------------------------------- distances
+
+@dataclass(frozen=True)
+class Distances:
+    """Signed distance of every point to the CAD surface (n,) mm, the foot points' (u, v)
+    (n, 2), and how many were refined onto the exact surface."""
+    signed_mm: np.ndarray
+    uv: np.ndarray
+    refined: int
+    unrefined: int
+
+
+def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
+                       iterations: int = TOL.newton_iterations,
+                       tolerance_mm: float = TOL.newton_tolerance_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Newton projection of points (n, 3) onto r(u, v) from (u, v) guesses (n, 2).
+
+    Minimises |r(u, v) - p|^2; a parameter that would leave a non-periodic domain is held on
+    its bound and the step solved for the other one (the foot then lies on the boundary curve).
+    Returns (uv (n, 2), foot (n, 3), unit normal (n, 3), converged (n,) bool); the foot and
+    normal come from the last evaluation, within `tolerance_mm` of the converged point.
+    """
+    d = surface.domain
+    uv = uv0.astype(np.float64).copy()
+    foot = np.empty_like(points)
+    normal = np.full_like(points, np.nan)
+    done = np.zeros(points.shape[0], bool)
+    active = np.arange(points.shape[0])
+    for _ in range(iterations + 1):
+        if active.size == 0:
+            break
+        u, v = uv[active, 0], uv[active, 1]
+        der = surface.evaluate(u, v, order=1)
+        e = der.r - points[active]
+        a11 = np.einsum("ij,ij->i", der.r_u, der.r_u)
+        a12 = np.einsum("ij,ij->i", der.r_u, der.r_v)
+        a22 = np.einsum("ij,ij->i", der.r_v, der.r_v)
+        b1 = np.einsum("ij,ij->i", der.r_u, e)
+        b2 = np.einsum("ij,ij->i", der.r_v, e)
+        damp = 1e-12 * (a11 + a22) + 1e-300
+        det = (a11 + damp) * (a22 + damp) - a12 * a12
+        du = -((a22 + damp) * b1 - a12 * b2) / det
+        dv = -((a11 + damp) * b2 - a12 * b1) / det
+        # bounds: hold a parameter on its bound when the step pushes outwards
+        if not surface.periodic[0]:
+            hold = ((u <= d.u0) & (du < 0)) | ((u >= d.u1) & (du > 0))
+            du = np.where(hold, 0.0, du)
+            dv = np.where(hold, -b2 / (a22 + damp), dv)
+        if not surface.periodic[1]:
+            hold = ((v <= d.v0) & (dv < 0)) | ((v >= d.v1) & (dv > 0))
+            dv = np.where(hold, 0.0, dv)
+            du = np.where(hold & ~(((u <= d.u0) & (du < 0)) | ((u >= d.u1) & (du > 0))),
+                          -b1 / (a11 + damp), du)
+        # keep each step within a tenth of the domain: a guess from the tessellation is close
+        du = np.clip(du, -0.1 * d.width, 0.1 * d.width)
+        dv = np.clip(dv, -0.1 * d.height, 0.1 * d.height)
+        nu = np.clip(u + du, d.u0, d.u1) if not surface.periodic[0] else u + du
+        nv = np.clip(v + dv, d.v0, d.v1) if not surface.periodic[1] else v + dv
+        step = np.linalg.norm(der.r_u * (nu - u)[:, None] + der.r_v * (nv - v)[:, None], axis=1)
+        conv = step < tolerance_mm
+        foot[active] = der.r
+        normal[active] = unit_normals(der)
+        fin = active[conv]
+        done[fin] = True
+        uv[active, 0], uv[active, 1] = np.where(conv, u, nu), np.where(conv, v, nv)
+        active = active[~conv]
+    if active.size:  # not converged in time: the foot at the last (u, v)
+        der = surface.evaluate(uv[active, 0], uv[active, 1], order=1)
+        foot[active] = der.r
+        normal[active] = unit_normals(der)
+    uv[:, 0], uv[:, 1] = surface.wrap(uv[:, 0], uv[:, 1])
+    return uv, foot, normal, done
+
+
+def signed_distances(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = TOL,
+                     progress=None) -> Distances:
+    """Signed distance (mm) of every point (n, 3), CAD frame, to the exact CAD surface.
+
+    The closest point on the tessellation (RaycastingScene) gives a foot's (u, v) by the
+    barycentric coordinates of the hit; Gauss-Newton moves it onto the exact surface. The
+    exact result is kept unless it is not better than the tessellation's (a non-converged
+    projection, e.g. at a pole of the parameterisation), where the tessellation's distance
+    and triangle normal stand. `progress` wraps the chunk iterator (a console bar).
+    """
+    o3d = _o3d()
+    scene = cad.scene()
+    tess = cad.tessellation
+    n = points.shape[0]
+    signed = np.empty(n)
+    uv_out = np.empty((n, 2))
+    refined = 0
+    # the tessellation's chordal error bound: a refined distance may exceed the mesh distance
+    # by at most about this much (the mesh can lie on either side of the surface)
+    slack = cad.diag_mm * tol.tessellation_fraction * 0.05 + 1e-6
+    starts = range(0, n, tol.chunk)
+    for k in (progress(starts) if progress else starts):
+        p = points[k:k + tol.chunk]
+        ans = scene.compute_closest_points(o3d.core.Tensor(p.astype(np.float32)))
+        tri = ans["primitive_ids"].numpy().astype(np.int64)
+        bary = ans["primitive_uvs"].numpy().astype(np.float64)
+        hit = ans["points"].numpy().astype(np.float64)
+        tri_n = ans["primitive_normals"].numpy().astype(np.float64)
+        del ans
+        corners = tess.triangles[tri]                                    # (m, 3)
+        w = np.stack([1 - bary[:, 0] - bary[:, 1], bary[:, 0], bary[:, 1]], axis=1)
+        uv0 = np.einsum("mk,mkj->mj", w, tess.uv[corners])
+        uv, foot, normal, conv = project_to_surface(cad.surface, p, uv0)
+        diff = p - foot
+        d_exact = np.linalg.norm(diff, axis=1)
+        d_mesh = np.linalg.norm(p - hit, axis=1)
+        good = conv & np.isfinite(normal).all(axis=1) & (d_exact <= d_mesh + slack)
+        tri_n /= np.linalg.norm(tri_n, axis=1, keepdims=True) + 1e-300
+        sign_exact = np.sign(np.einsum("ij,ij->i", diff, np.where(np.isfinite(normal), normal, tri_n)))
+        sign_mesh = np.sign(np.einsum("ij,ij->i", p - hit, tri_n))
+        d = np.where(good, d_exact * np.where(sign_exact == 0, 1, sign_exact),
+                     d_mesh * np.where(sign_mesh == 0, 1, sign_mesh))
+        signed[k:k + tol.chunk] = d
+        uv_out[k:k + tol.chunk] = np.where(good[:, None], uv, uv0)
+        refined += int(good.sum())
+    return Distances(signed_mm=signed, uv=uv_out, refined=refined, unrefined=n - refined)
+
+
+def e_d(signed_mm: np.ndarray, diag_mm: float) -> dict:
+    """E_D of table 1: max and mean |d|, and the 95th percentile, in % of the diagonal and mm."""
+    a = np.abs(signed_mm)
+    if a.size == 0:
+        raise GeometryError("no scan points left to measure")
+    mx, ave, p95 = float(a.max()), float(a.mean()), float(np.percentile(a, 95))
+    return {"e_d_max_pct": 100 * mx / diag_mm, "e_d_ave_pct": 100 * ave / diag_mm,
+            "e_d_p95_pct": 100 * p95 / diag_mm, "e_d_max_mm": mx, "e_d_ave_mm": ave,
+            "e_d_p95_mm": p95, "signed_mean_mm": float(signed_mm.mean()),
+            "signed_min_mm": float(signed_mm.min()), "signed_max_mm": float(signed_mm.max())}
+
+
+def coverage(points_cad: np.ndarray, cad: CadModel) -> float:
+    """Share of the CAD surface (its dense sample) within one voxel of a scan point, in %."""
+    from scipy.spatial import cKDTree
+    o3d = _o3d()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cad))
+    down = np.asarray(cloud.voxel_down_sample(cad.voxel_mm / 2).points)
+    dist, _ = cKDTree(down).query(cad.target_points, k=1, distance_upper_bound=cad.voxel_mm, workers=-1)
+    return float(100 * np.isfinite(dist).mean())
+
+
+# ---------------------------------------------------------------- pose errors (tests, bench, samples)
+
+def pose_error(found: np.ndarray, truth: np.ndarray, symmetries: list[np.ndarray] | None = None,
+               ) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in mm) of a found scan -> CAD transform
+    against the truth, the smallest over the CAD's rigid symmetries S (S @ truth also right)."""
+    best = (math.inf, math.inf)
+    for sym in symmetries or [np.eye(4)]:
+        ref = sym @ truth
+        delta = found @ np.linalg.inv(ref)
+        cos = np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1.0, 1.0)
+        err = (math.degrees(math.acos(cos)), float(np.linalg.norm(delta[:3, 3])))
+        best = min(best, err)
+    return best
+
+
+def ellipsoid_symmetries() -> list[np.ndarray]:
+    """The four rotations mapping an axis-aligned ellipsoid onto itself (identity and the
+    half turns about x, y and z)."""
+    out = []
+    for diag in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+        m = np.eye(4)
+        m[:3, :3] = np.diag(diag)
+        out.append(m)
+    return out
