@@ -16,7 +16,8 @@ import time
 import serial
 import serial.tools.list_ports
 
-from machines.errors import DeviceBusy, DeviceDisconnected, DeviceNotFound, DevicePermission
+from machines.errors import (DeviceBusy, DeviceDisconnected, DeviceNotFound, DevicePermission,
+                             DeviceTimeout)
 from machines.profiles import SerialSettings
 from machines.transport import Transport
 
@@ -83,7 +84,10 @@ class SerialTransport(Transport):
     def drain(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         try:
-            while self._ser.out_waiting and time.monotonic() < deadline:
+            while self._ser.out_waiting:
+                if time.monotonic() > deadline:
+                    raise DeviceTimeout(f"{self.name}: {self._ser.out_waiting} bytes still queued "
+                                        f"after {timeout:g} s (flow control held: paused or stuck?)")
                 time.sleep(0.01)
         except (serial.SerialException, OSError) as exc:
             raise self._gone(exc) from None

@@ -11,7 +11,8 @@ N-sided (boundaries, umbilics), concave ones included.
 Method
 ------
 1. Lines. Each line of the net is a dense polyline; its parameter s is the cumulative 3D
-   chord length of its samples (robust to uneven spacing, e.g. a short last step at a boundary). Geometry near a point is done in a local chart: on a surface with an atlas
+   chord length of its samples (robust to uneven spacing, e.g. a short last step at a
+   boundary). Geometry near a point is done in a local chart: on a surface with an atlas
    (`surface.charts()` whose charts have `inverse(xyz)`, the ellipsoid) the chart with the best
    `chart_quality` at that point, the coordinates coming from the 3D samples (so the pole and
    seam jumps of a line's own uv never matter); elsewhere the surface's own (u, v), unwrapped
@@ -19,9 +20,9 @@ Method
 2. Crossings. Candidate pairs of (max segment, min segment) come from a k-d tree of segment
    midpoints in 3D; each pair is tested on the plane the two chords span. Every candidate is
    refined by Newton's method to the exact intersection of the two curves, each interpolated
-   by the cubic through its four nearest samples in the local chart (the interpolants lie on
-   the surface; the crossing is exact to round-off for them). Duplicates (a crossing at a
-   shared sample is found from two segment pairs) are merged.
+   in the local chart by the cubic (in s) through its four nearest samples: the interpolants
+   lie on the surface and the crossing is exact to round-off for them. Duplicates (a
+   crossing at a shared sample is found from up to four segment pairs) are merged.
 3. Boundary. On open surfaces a line end within `boundary_snap` of a side of the domain is
    snapped onto it; the boundary loop (counter-clockwise in (u, v), the interior on its left)
    is split at these ends and at the domain corners into "boundary" edges (straight in uv:
@@ -41,11 +42,14 @@ Method
    cyclide alike. Euler's formula V - E + F = 2 (closed with an atlas), 0 (torus, cylinder),
    1 (open disk) checks the result; a closed line with a single vertex is a loop edge and is
    split in the middle first (an extra vertex, target pi).
-6. Areas. Each face's boundary samples are mapped to one chart (the best one in which the
-   boundary does not wind around a pole or seam) and the area integral of |r_u x r_v| over
-   the enclosed (u, v) polygon is done by Green's theorem: iint f du dv = oint F dv with
-   F(u, v) = int_{u_ref}^{u} f(s, v) ds, Gauss-Legendre both along the polygon's sides and in s.
-   Neighbouring faces share their polygon sides, so the areas tile the surface.
+6. Areas. Each face's boundary samples are mapped to one chart (away from its poles,
+   preferably one where the boundary does not wind around the u seam) and the integral of
+   |r_u x r_v| over the enclosed (u, v) polygon is done by Green's theorem:
+   iint f du dv = oint F dv with F(u, v) = int_{u_ref}^{u} f(s, v) ds, Gauss-Legendre along
+   the polygon's sides and in s. A face around a pole (its boundary winds once) or around
+   both poles of a chart gets the cap between the pole and the boundary added or the
+   complement taken (`_face_areas`). Neighbouring faces share their polygon sides, so the
+   areas tile the surface.
 7. Corners. Corner k of a patch is the start of edge k. Target angles: a multiple of pi / 2
    at a crossing of two lines (pi / 2 normally, pi at the straight side of a T-junction,
    3 pi / 2 at the reflex side of an L); the measured 3D angle at a vertex on the boundary
@@ -149,12 +153,13 @@ class _Atlas:
         charts = getattr(surface, "charts", None)
         self.by_xyz = False
         self.charts: list[Surface] = [surface]
-        if callable(charts):
+        if callable(charts) and callable(getattr(surface, "inverse", None)):
             cs = list(charts())
             if cs and all(callable(getattr(c, "inverse", None)) for c in cs):
                 self.charts, self.by_xyz = cs, True
+        # an atlas is taken for a closed, sphere-like surface (charts periodic in u, poles at
+        # both ends of v), as the ellipsoid's
         self.closed_atlas = self.by_xyz
-        self.own_inverse = callable(getattr(surface, "inverse", None))
 
     @property
     def n(self) -> int:
@@ -187,15 +192,16 @@ class _Atlas:
         return uv
 
     def unwrap(self, k: int, uv: np.ndarray) -> tuple[np.ndarray, list[int]]:
-        """Sequentially unwrapped closed loop (n, 2) and its winding per periodic direction."""
+        """Sequentially unwrapped closed loop (n, 2) and its winding [w_u, w_v] (0 where not
+        periodic)."""
         uv = np.array(uv, float)
-        wind = []
+        wind = [0, 0]
         for j, p in enumerate(self.periods(k)):
             if p:
                 d = np.diff(np.append(uv[:, j], uv[0, j]))
                 d = np.mod(d + p / 2, p) - p / 2
                 uv[1:, j] = uv[0, j] + np.cumsum(d[:-1])
-                wind.append(int(round(d.sum() / p)))
+                wind[j] = int(round(d.sum() / p))
         return uv, wind
 
     def derivs(self, k: int, uv: np.ndarray, order: int = 1) -> Derivatives:
@@ -204,7 +210,7 @@ class _Atlas:
 
     def own_uv(self, xyz: np.ndarray, k: int, uv_local: np.ndarray) -> np.ndarray:
         """(n, 2) surface-own parameters of points known in chart k."""
-        if self.by_xyz and self.own_inverse:
+        if self.by_xyz:
             u, v = self.surface.inverse(np.atleast_2d(xyz))
             return np.column_stack([u, v])
         uv = np.atleast_2d(uv_local)
@@ -307,15 +313,24 @@ class _Line:
         return (k + 1) % self.n if s - self.arc[k] > 0.5 * (self._next_arc(k) - self.arc[k]) else k
 
 
-def _prepare_lines(net, surface: Surface, atlas: _Atlas, scale: float, tol: Tolerances) -> list[_Line]:
-    lines = []
+def _prepare_lines(net, surface: Surface, tol: Tolerances) -> tuple[list[_Line], float]:
+    """The net's lines as `_Line`s (repeated samples dropped) and the model size (mm)."""
+    raw = []
     for i, ln in enumerate(net.lines):
         uv = np.array(ln.uv, float).reshape(-1, 2)
         xyz = getattr(ln, "xyz", None)
         xyz = surface.points(uv[:, 0], uv[:, 1]) if xyz is None else np.array(xyz, float).reshape(-1, 3)
-        closed = bool(ln.closed)
         if len(xyz) != len(uv):
             raise GeometryError(f"net line {i}: {len(uv)} uv samples but {len(xyz)} xyz samples")
+        raw.append((uv, xyz))
+    if not raw:
+        raise GeometryError("the net has no lines")
+    allp = np.concatenate([xyz for _, xyz in raw])
+    scale = float(np.linalg.norm(allp.max(0) - allp.min(0))) if len(allp) else 0.0
+    scale = scale or 1.0
+    lines = []
+    for i, (ln, (uv, xyz)) in enumerate(zip(net.lines, raw)):
+        closed = bool(ln.closed)
         # consecutive repeats carry no direction
         keep = np.ones(len(xyz), bool)
         keep[1:] = np.linalg.norm(np.diff(xyz, axis=0), axis=1) > 1e-12 * scale
@@ -327,10 +342,10 @@ def _prepare_lines(net, surface: Surface, atlas: _Atlas, scale: float, tol: Tole
         family = str(ln.family)
         if family not in ("max", "min"):
             raise GeometryError(f"net line {i}: family must be 'max' or 'min', got {family!r}")
-        ln = _Line(index=i, family=family, closed=closed, xyz=xyz, uv=uv, local=[])
-        ln.set_arc()
-        lines.append(ln)
-    return lines
+        line = _Line(index=i, family=family, closed=closed, xyz=xyz, uv=uv, local=[])
+        line.set_arc()
+        lines.append(line)
+    return lines, scale
 
 
 # ---------------------------------------------------------------- boundary
@@ -570,9 +585,9 @@ def _trim(lines: list[_Line], verts: list[_Vertex]) -> None:
         contrib: dict[tuple[int, int], int] = {}
         for ln in lines:
             act = [vi for vi in on_line[ln.index] if verts[vi].active]
-            if ln.closed:
+            if ln.closed:               # a closed line passes through each of its vertices
                 for vi in act:
-                    contrib[vi, ln.index] = 2 if len(act) >= 1 else 0
+                    contrib[vi, ln.index] = 2
                 continue
             if not act:
                 continue
@@ -588,7 +603,7 @@ def _trim(lines: list[_Line], verts: list[_Vertex]) -> None:
                 changed = True
 
 
-def _frames(atlas: _Atlas, verts: list[_Vertex], which) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def _frames(atlas: _Atlas, verts: list[_Vertex], which) -> dict[int, tuple[np.ndarray, ...]]:
     """{vertex: (r_u, r_v, unit normal)} in each vertex's own chart, one evaluation per chart."""
     out = {}
     which = list(which)
@@ -671,7 +686,7 @@ def _face_areas(atlas: _Atlas, faces_xyz: list[np.ndarray], faces_uv: list[np.nd
             cands.append((q < tol.area_chart_quality, any(wind), -q, k, loop, wind))
         cands.sort(key=lambda c: c[:3])
         _, wound, _, k, loop, wind = cands[0]
-        if wound and not (atlas.by_xyz and wind[0] in (-1, 1)):
+        if wound and not (atlas.by_xyz and wind[0] in (-1, 1) and wind[1] == 0):
             raise GeometryError(f"face {f} winds around a seam in every chart (winding {wind}): "
                                 "it is not a disk in the parameter domain")
         if wound:
@@ -725,14 +740,7 @@ class _Builder:
         self.surface, self.tol, self.strict = surface, tol, strict
         self.atlas = _Atlas(surface)
         self.warnings: list[str] = []
-        if not list(net.lines):
-            raise GeometryError("the net has no lines")
-        raw = [np.asarray(ln.xyz if getattr(ln, "xyz", None) is not None else
-                          surface.points(np.asarray(ln.uv)[:, 0], np.asarray(ln.uv)[:, 1]), float)
-               for ln in net.lines]
-        allp = np.concatenate([r.reshape(-1, 3) for r in raw])
-        self.scale = float(np.linalg.norm(allp.max(0) - allp.min(0))) or 1.0
-        self.lines = _prepare_lines(net, surface, self.atlas, self.scale, tol)
+        self.lines, self.scale = _prepare_lines(net, surface, tol)
         self.by_index = {ln.index: ln for ln in self.lines}
         self.loops, self.chi_expected = _boundary_loops(surface, self.atlas.closed_atlas)
         self.verts: list[_Vertex] = []

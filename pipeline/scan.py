@@ -66,11 +66,18 @@ class ScanTolerances:
     ransac_batch: int = 2_000
     ransac_confidence: float = 0.9999
     ransac_candidates: int = 12           # best hypotheses scored on the whole cloud
+    retry_candidates: int = 3             # further global candidates ICP tries on a poor fit
     # ICP levels: (downsampling voxel, max correspondence distance) in voxels, coarse to fine;
     # the Tukey loss parameter of each level is its correspondence distance
-    icp_levels: tuple[tuple[float, float], ...] = ((1.0, 3.0), (0.5, 1.5), (0.25, 1.0))
-    icp_max_iterations: int = 80
-    icp_relative: float = 1e-9
+    icp_levels: tuple[tuple[float, float], ...] = ((1.0, 3.0), (0.5, 1.5))
+    icp_max_iterations: int = 40
+    icp_relative: float = 1e-7
+    # the last level: Gauss-Newton on exact point-to-surface distances
+    exact_points: int = 40_000
+    exact_corr_voxels: float = 1.0        # Tukey parameter and correspondence gate, in voxels
+    exact_iterations: int = 10
+    exact_rotation_tol: float = 1e-7      # rad
+    exact_translation_tol_mm: float = 1e-5
     min_fitness: float = 0.8              # final ICP fitness below this fails the check
     far_fraction: float = 0.05            # |d| above this share of the diagonal: off the object
     tessellation_fraction: float = 1 / 400   # edge length of the distance tessellation / diagonal
@@ -80,7 +87,6 @@ class ScanTolerances:
     chunk: int = 200_000
     # a scan in mm has a size (robust bbox diagonal) between these multiples of the CAD's
     size_window: tuple[float, float] = (0.2, 1.6)
-    max_icp_points: int = 150_000         # cap on the finest ICP level's source points
 
 
 TOL = ScanTolerances()
@@ -558,6 +564,7 @@ class StepResult:
     max_corr_mm: float
     seconds: float
     details: dict = field(default_factory=dict)
+    alternatives: tuple = ()       # further distinct candidate transforms, best first
 
     def as_dict(self) -> dict:
         return {"fitness": self.fitness, "inlier_rmse_mm": self.inlier_rmse_mm,
@@ -723,19 +730,20 @@ def global_registration(points: np.ndarray, cad: CadModel, *, seed: int = 0,
     threshold = tol.ransac_distance_voxels * voxel
     rng = np.random.default_rng(seed)
 
-    best, best_key, method = np.eye(4), (-1.0, 0.0), "none"
+    scored: list[tuple[float, float, int, np.ndarray, str]] = []
     tried, scales_used = 0, []
 
     def consider(candidates: np.ndarray, label: str) -> None:
-        nonlocal best, best_key, method
         for hyp in candidates:
             fit, rmse = _fitness(tree, cloud_pts, hyp, threshold)
-            if (fit, -rmse) > best_key:
-                best, best_key, method = hyp, (fit, -rmse), label
+            scored.append((fit, -rmse, -len(scored), hyp, label))
+
+    def best_fitness() -> float:
+        return max((c[0] for c in scored), default=0.0)
 
     consider(_pca_candidates(cloud_pts, cad.target_points), "pca")
     for scale_v, radius_v in tol.fpfh_scales:
-        if best_key[0] >= tol.global_accept_fitness:
+        if best_fitness() >= tol.global_accept_fitness:
             break
         v = scale_v * voxel
         down = _down_with_normals(points, v, tol, orient=True)
@@ -751,11 +759,25 @@ def global_registration(points: np.ndarray, cad: CadModel, *, seed: int = 0,
                                 min_edge=2 * v, rng=rng, tol=tol)
             tried += n
             consider(hyp[: tol.ransac_candidates], f"fpfh_ransac@{v:.3g}mm")
-    fit, rmse = _fitness(tree, cloud_pts, best, threshold)
-    return StepResult(transform=best, fitness=fit, inlier_rmse_mm=rmse, max_corr_mm=threshold,
+    scored.sort(key=lambda c: c[:3], reverse=True)
+    fit, neg_rmse, _, best, method = scored[0]
+    alternatives = []
+    for cand in scored[1:]:
+        if len(alternatives) >= tol.retry_candidates:
+            break
+        if all(_distinct(cand[3], other, voxel) for other in [best, *alternatives]):
+            alternatives.append(cand[3])
+    return StepResult(transform=best, fitness=fit, inlier_rmse_mm=-neg_rmse, max_corr_mm=threshold,
                       seconds=time.perf_counter() - t0,
                       details={"method": method, "hypotheses": tried, "feature_voxels_mm": scales_used,
-                               "points": int(cloud_pts.shape[0])})
+                               "points": int(cloud_pts.shape[0])},
+                      alternatives=tuple(alternatives))
+
+
+def _distinct(a: np.ndarray, b: np.ndarray, voxel: float) -> bool:
+    """Whether two poses differ by more than 5 degrees or 2 voxels."""
+    rot, shift = pose_error(a, b)
+    return rot > 5.0 or shift > 2 * voxel
 
 
 def _down_points(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -765,62 +787,145 @@ def _down_points(points: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def refine_icp(points: np.ndarray, cad: CadModel, init: np.ndarray, *,
-               tol: ScanTolerances = TOL) -> tuple[StepResult, list[dict]]:
-    """Point-to-plane ICP with a Tukey loss, coarse to fine (`tol.icp_levels`), scan onto the
-    dense exact CAD sample. The final level's fitness and inlier RMSE are the check's figures."""
+               tol: ScanTolerances = TOL) -> tuple[np.ndarray, list[dict]]:
+    """Point-to-plane ICP with a Tukey loss, coarse to fine (`tol.icp_levels`), the scan onto
+    the dense exact CAD sample (open3d); returns the transform and one dict per level."""
     o3d = _o3d()
     reg = o3d.pipelines.registration
-    t0 = time.perf_counter()
     transform = np.asarray(init, dtype=np.float64).copy()
     target = cad.target_cloud()
     levels = []
-    result = None
     for voxel_v, corr_v in tol.icp_levels:
+        t0 = time.perf_counter()
         voxel, corr = voxel_v * cad.voxel_mm, corr_v * cad.voxel_mm
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         source = cloud.voxel_down_sample(voxel)
         del cloud
-        n_src = len(source.points)
-        if n_src > tol.max_icp_points:   # evenly spaced in the (spatially sorted) order
-            source = source.select_by_index(
-                np.linspace(0, n_src - 1, tol.max_icp_points).astype(int).tolist())
         result = reg.registration_icp(
             source, target, corr, transform,
             reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=corr)),
             reg.ICPConvergenceCriteria(relative_fitness=tol.icp_relative, relative_rmse=tol.icp_relative,
                                        max_iteration=tol.icp_max_iterations))
         transform = np.asarray(result.transformation).copy()
-        levels.append({"voxel_mm": voxel, "max_corr_mm": corr, "points": len(source.points),
-                       "fitness": float(result.fitness), "inlier_rmse_mm": float(result.inlier_rmse)})
-    last = levels[-1]
-    step = StepResult(transform=transform, fitness=last["fitness"], inlier_rmse_mm=last["inlier_rmse_mm"],
-                      max_corr_mm=last["max_corr_mm"], seconds=time.perf_counter() - t0,
-                      details={"method": "point_to_plane_tukey", "levels": len(levels)})
-    return step, levels
+        # open3d's inlier RMSE is point-to-point to the nearest CAD sample (it includes the
+        # sample spacing); the exact level below reports distances to the surface itself
+        levels.append({"level": f"open3d voxel {voxel:.3g} mm", "voxel_mm": voxel, "max_corr_mm": corr,
+                       "points": len(source.points), "fitness": float(result.fitness),
+                       "inlier_rmse_mm": float(result.inlier_rmse), "seconds": round(time.perf_counter() - t0, 4)})
+    return transform, levels
+
+
+def _rotation(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector omega (Rodrigues)."""
+    angle = float(np.linalg.norm(omega))
+    if angle < 1e-300:
+        return np.eye(3)
+    k = omega / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+
+
+def evenly(points: np.ndarray, n: int) -> np.ndarray:
+    """At most n rows of points, evenly spaced in their (spatially sorted) order."""
+    if points.shape[0] <= n:
+        return points
+    return points[np.linspace(0, points.shape[0] - 1, n).astype(np.int64)]
+
+
+def refine_exact(points: np.ndarray, cad: CadModel, init: np.ndarray, *,
+                 tol: ScanTolerances = TOL) -> tuple[np.ndarray, dict]:
+    """The last ICP level: Gauss-Newton on the distances to the exact surface.
+
+    Each iteration finds every point's exact foot and normal (`closest_points`) and solves the
+    linearised point-to-plane problem min sum w_i (d_i + (x_i - c) x n_i . omega + n_i . tau)^2
+    with Tukey weights w_i of parameter `tol.exact_corr_voxels` voxels (points beyond it are
+    not correspondences). Uses at most `tol.exact_points` scan points.
+    """
+    t0 = time.perf_counter()
+    pts = evenly(points, tol.exact_points)
+    k = tol.exact_corr_voxels * cad.voxel_mm
+    transform = np.asarray(init, dtype=np.float64).copy()
+    iterations = 0
+    for iterations in range(1, tol.exact_iterations + 1):
+        x = apply_transform(transform, pts)
+        close = closest_points(x, cad, tol=tol)
+        d, n = close.signed_mm, close.normals
+        r = np.abs(d)
+        w = np.where(r < k, (1 - (r / k) ** 2) ** 2, 0.0)
+        if w.sum() < 6:
+            break
+        c = (x * w[:, None]).sum(axis=0) / w.sum()
+        jac = np.hstack([np.cross(x - c, n), n])                       # (m, 6)
+        a = (jac * w[:, None]).T @ jac
+        b = (jac * w[:, None]).T @ d
+        try:
+            delta = -np.linalg.solve(a + 1e-12 * np.trace(a) * np.eye(6) / 6, b)
+        except np.linalg.LinAlgError:
+            break
+        rot = _rotation(delta[:3])
+        step = np.eye(4)
+        step[:3, :3] = rot
+        step[:3, 3] = c - rot @ c + delta[3:]
+        transform = step @ transform
+        if np.linalg.norm(delta[:3]) < tol.exact_rotation_tol and np.linalg.norm(delta[3:]) < tol.exact_translation_tol_mm:
+            break
+    level = {"level": "exact surface", "voxel_mm": None, "max_corr_mm": k, "points": int(pts.shape[0]),
+             "iterations": iterations, "seconds": round(time.perf_counter() - t0, 4)}
+    return transform, level
 
 
 def localise(points: np.ndarray, cad: CadModel, *, init: np.ndarray | None = None, seed: int = 0,
              tol: ScanTolerances = TOL) -> Registration:
-    """Pose of the scan in the CAD frame: global registration (skipped when `init`, a 4x4
-    scan -> CAD transform near the truth, is given), then coarse-to-fine ICP."""
+    """Pose of the scan (kept points (n, 3), mm) in the CAD frame: global registration
+    (skipped when `init`, a 4x4 scan -> CAD transform near the truth, is given), then
+    coarse-to-fine ICP (open3d levels, then the exact-surface level)."""
     glob = None
     if init is None:
         glob = global_registration(points, cad, seed=seed, tol=tol)
-        init = glob.transform
-    icp, levels = refine_icp(points, cad, init, tol=tol)
+        starts = [glob.transform, *glob.alternatives]
+    else:
+        starts = [np.asarray(init, dtype=np.float64)]
+    t0 = time.perf_counter()
+    best = None
+    for tried, start in enumerate(starts, 1):
+        transform, levels = refine_icp(points, cad, start, tol=tol)
+        transform, exact = refine_exact(points, cad, transform, tol=tol)
+        levels.append(exact)
+        # the figures of the ICP step: exact distances of the points the exact level used
+        close = closest_points(apply_transform(transform, evenly(points, tol.exact_points)), cad, tol=tol)
+        fit, rmse = inlier_stats(close.signed_mm, exact["max_corr_mm"])
+        exact.update(fitness=fit, inlier_rmse_mm=rmse)
+        if best is None or (fit, -rmse) > (best[0], -best[1]):
+            best = (fit, rmse, transform, levels)
+        # a poor fit from the best global candidate: the next distinct candidates get a try
+        if best[0] >= tol.min_fitness:
+            break
+    fit, rmse, transform, levels = best
+    icp = StepResult(transform=transform, fitness=fit, inlier_rmse_mm=rmse,
+                     max_corr_mm=levels[-1]["max_corr_mm"], seconds=time.perf_counter() - t0,
+                     details={"method": "point_to_plane_tukey", "starts_tried": tried})
     return Registration(global_step=glob, icp=icp, levels=levels)
+
+
+def inlier_stats(signed_mm: np.ndarray, max_corr_mm: float) -> tuple[float, float]:
+    """(fitness: share of |d| <= max_corr, inlier RMSE in mm of those d)."""
+    inl = np.abs(signed_mm) <= max_corr_mm
+    if not inl.any():
+        return 0.0, 0.0
+    return float(inl.mean()), float(np.sqrt(np.mean(signed_mm[inl] ** 2)))
 
 
 # ---------------------------------------------------------------- distances
 
 @dataclass(frozen=True)
-class Distances:
-    """Signed distance of every point to the CAD surface (n,) mm, the foot points' (u, v)
-    (n, 2), and how many were refined onto the exact surface."""
+class Closest:
+    """Per point (n,): signed distance to the exact CAD surface (mm), foot (n, 3), unit normal
+    there (n, 3), foot parameters (n, 2), and whether the exact projection was used."""
     signed_mm: np.ndarray
+    feet: np.ndarray
+    normals: np.ndarray
     uv: np.ndarray
-    refined: int
-    unrefined: int
+    refined: np.ndarray
 
 
 def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
@@ -855,26 +960,25 @@ def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
         du = -((a22 + damp) * b1 - a12 * b2) / det
         dv = -((a11 + damp) * b2 - a12 * b1) / det
         # bounds: hold a parameter on its bound when the step pushes outwards
+        hold_u = np.zeros(u.shape, bool)
         if not surface.periodic[0]:
-            hold = ((u <= d.u0) & (du < 0)) | ((u >= d.u1) & (du > 0))
-            du = np.where(hold, 0.0, du)
-            dv = np.where(hold, -b2 / (a22 + damp), dv)
+            hold_u = ((u <= d.u0) & (du < 0)) | ((u >= d.u1) & (du > 0))
+            du = np.where(hold_u, 0.0, du)
+            dv = np.where(hold_u, -b2 / (a22 + damp), dv)
         if not surface.periodic[1]:
-            hold = ((v <= d.v0) & (dv < 0)) | ((v >= d.v1) & (dv > 0))
-            dv = np.where(hold, 0.0, dv)
-            du = np.where(hold & ~(((u <= d.u0) & (du < 0)) | ((u >= d.u1) & (du > 0))),
-                          -b1 / (a11 + damp), du)
+            hold_v = ((v <= d.v0) & (dv < 0)) | ((v >= d.v1) & (dv > 0))
+            dv = np.where(hold_v, 0.0, dv)
+            du = np.where(hold_v & ~hold_u, -b1 / (a11 + damp), np.where(hold_v, 0.0, du))
         # keep each step within a tenth of the domain: a guess from the tessellation is close
         du = np.clip(du, -0.1 * d.width, 0.1 * d.width)
         dv = np.clip(dv, -0.1 * d.height, 0.1 * d.height)
-        nu = np.clip(u + du, d.u0, d.u1) if not surface.periodic[0] else u + du
-        nv = np.clip(v + dv, d.v0, d.v1) if not surface.periodic[1] else v + dv
+        nu = u + du if surface.periodic[0] else np.clip(u + du, d.u0, d.u1)
+        nv = v + dv if surface.periodic[1] else np.clip(v + dv, d.v0, d.v1)
         step = np.linalg.norm(der.r_u * (nu - u)[:, None] + der.r_v * (nv - v)[:, None], axis=1)
         conv = step < tolerance_mm
         foot[active] = der.r
         normal[active] = unit_normals(der)
-        fin = active[conv]
-        done[fin] = True
+        done[active[conv]] = True
         uv[active, 0], uv[active, 1] = np.where(conv, u, nu), np.where(conv, v, nv)
         active = active[~conv]
     if active.size:  # not converged in time: the foot at the last (u, v)
@@ -885,25 +989,26 @@ def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
     return uv, foot, normal, done
 
 
-def signed_distances(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = TOL,
-                     progress=None) -> Distances:
-    """Signed distance (mm) of every point (n, 3), CAD frame, to the exact CAD surface.
+def closest_points(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = TOL,
+                   progress=None) -> Closest:
+    """Closest points on the exact CAD surface of points (n, 3) in the CAD frame (mm).
 
-    The closest point on the tessellation (RaycastingScene) gives a foot's (u, v) by the
+    The closest point on the tessellation (RaycastingScene) gives a foot's (u, v) from the
     barycentric coordinates of the hit; Gauss-Newton moves it onto the exact surface. The
-    exact result is kept unless it is not better than the tessellation's (a non-converged
-    projection, e.g. at a pole of the parameterisation), where the tessellation's distance
-    and triangle normal stand. `progress` wraps the chunk iterator (a console bar).
+    exact foot is kept unless its projection did not converge or came out farther than the
+    tessellation's hit by more than the tessellation's chordal error (e.g. at a pole of the
+    parameterisation); there the tessellation's hit and triangle normal stand. Chunked by
+    `tol.chunk` points; `progress` wraps the chunk iterator (a console bar).
     """
     o3d = _o3d()
     scene = cad.scene()
     tess = cad.tessellation
     n = points.shape[0]
     signed = np.empty(n)
+    feet = np.empty((n, 3))
+    normals = np.empty((n, 3))
     uv_out = np.empty((n, 2))
-    refined = 0
-    # the tessellation's chordal error bound: a refined distance may exceed the mesh distance
-    # by at most about this much (the mesh can lie on either side of the surface)
+    refined = np.empty(n, bool)
     slack = cad.diag_mm * tol.tessellation_fraction * 0.05 + 1e-6
     starts = range(0, n, tol.chunk)
     for k in (progress(starts) if progress else starts):
@@ -914,23 +1019,24 @@ def signed_distances(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances =
         hit = ans["points"].numpy().astype(np.float64)
         tri_n = ans["primitive_normals"].numpy().astype(np.float64)
         del ans
-        corners = tess.triangles[tri]                                    # (m, 3)
+        tri_n /= np.linalg.norm(tri_n, axis=1, keepdims=True) + 1e-300
         w = np.stack([1 - bary[:, 0] - bary[:, 1], bary[:, 0], bary[:, 1]], axis=1)
-        uv0 = np.einsum("mk,mkj->mj", w, tess.uv[corners])
+        uv0 = np.einsum("mk,mkj->mj", w, tess.uv[tess.triangles[tri]])
         uv, foot, normal, conv = project_to_surface(cad.surface, p, uv0)
-        diff = p - foot
-        d_exact = np.linalg.norm(diff, axis=1)
+        d_exact = np.linalg.norm(p - foot, axis=1)
         d_mesh = np.linalg.norm(p - hit, axis=1)
         good = conv & np.isfinite(normal).all(axis=1) & (d_exact <= d_mesh + slack)
-        tri_n /= np.linalg.norm(tri_n, axis=1, keepdims=True) + 1e-300
-        sign_exact = np.sign(np.einsum("ij,ij->i", diff, np.where(np.isfinite(normal), normal, tri_n)))
-        sign_mesh = np.sign(np.einsum("ij,ij->i", p - hit, tri_n))
-        d = np.where(good, d_exact * np.where(sign_exact == 0, 1, sign_exact),
-                     d_mesh * np.where(sign_mesh == 0, 1, sign_mesh))
-        signed[k:k + tol.chunk] = d
-        uv_out[k:k + tol.chunk] = np.where(good[:, None], uv, uv0)
-        refined += int(good.sum())
-    return Distances(signed_mm=signed, uv=uv_out, refined=refined, unrefined=n - refined)
+        foot = np.where(good[:, None], foot, hit)
+        normal = np.where(good[:, None], normal, tri_n)
+        diff = p - foot
+        dist = np.linalg.norm(diff, axis=1)
+        sign = np.sign(np.einsum("ij,ij->i", diff, normal))
+        sl = slice(k, k + tol.chunk)
+        signed[sl] = dist * np.where(sign == 0, 1.0, sign)
+        feet[sl], normals[sl] = foot, normal
+        uv_out[sl] = np.where(good[:, None], uv, uv0)
+        refined[sl] = good
+    return Closest(signed_mm=signed, feet=feet, normals=normals, uv=uv_out, refined=refined)
 
 
 def e_d(signed_mm: np.ndarray, diag_mm: float) -> dict:

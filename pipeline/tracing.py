@@ -55,7 +55,7 @@ class TraceTolerances:
     sample_step: float = 0.004      # longest segment of an output polyline
     step_turn: float = 0.17         # rad: a step may turn the 3D tangent by at most this much
     sample_turn: float = 0.035      # rad: ... and an output segment by at most this much
-    umbilic_radius: float = 0.003   # a front stops this close to a known umbilic
+    umbilic_radius: float = 1e-4    # a front stops this close to a known umbilic
     umbilicity_stop: float = 1e-6   # ... or where (k1 - k2)^2 / (k1^2 + k2^2) falls below this
     chart_switch: float = 0.5       # atlas: leave a chart whose quality falls below this
     close_steps: float = 3.5        # eq. 2: prescribed distance = this * largest of the last 3 steps
@@ -784,7 +784,7 @@ class SeedingRules:
     min_crossing_angle: float = 30.0  # deg (cell-scaled parameters): a probe seeds only lines crossing it steeper
     family_angle: float = 30.0        # deg: rows (columns) seed a family only if its area-weighted mean
                                       # angle to them is >= this (it crosses them rather than runs along)
-    umbilic_clearance: float = 0.0    # cells: automatic lines must keep this far from umbilics
+    umbilic_clearance: float = 0.02   # cells: automatic lines must keep this far from umbilics
     probe_order: str = "bisection"    # "bisection": middle probe first, then quarters...; "ascending": the paper's
     occupied_margin: float = 1e-3     # cells: a crossing this close to an interval's end does not occupy it
 
@@ -841,16 +841,13 @@ class _Seeder:
         rows_t = t_nodes if per[1] else t_nodes[1:-1]
         cols_s = s_nodes if per[0] else s_nodes[1:-1]
         order = _bisection_order if rules.probe_order == "bisection" else (lambda n: list(range(n)))
-        import os
-        off = float(os.environ.get("NT_OFF", "0"))
-        def rot(ix, n, periodic):
-            return [(i + int(off * n)) % n for i in ix] if periodic else ix
-        self.rows = [_Probe(0, j, float(rows_t[j]), self.M, per[0]) for j in rot(order(len(rows_t)), len(rows_t), per[1])]
-        self.cols = [_Probe(1, i, float(cols_s[i]), self.N, per[1]) for i in rot(order(len(cols_s)), len(cols_s), per[0])]
+        self.rows = [_Probe(0, j, float(rows_t[j]), self.M, per[0]) for j in order(len(rows_t))]
+        self.cols = [_Probe(1, i, float(cols_s[i]), self.N, per[1]) for i in order(len(cols_s))]
         self.lines: list[Line] = []
         self.unit: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}     # unit uv of lines
         self.cross: dict[tuple[str, int, int], list[np.ndarray]] = {}          # (fam, kind, index) -> cells
         self.traced = 0
+        self.cell_mm = self._cell_sizes()
         self.log: list[tuple] = []
         self.level_no = 0
 
@@ -903,24 +900,28 @@ class _Seeder:
             if len(x):
                 self.cross.setdefault((line.family, probe.kind, probe.index), []).append(x)
 
-    def _near(self, fam: str, pts: np.ndarray) -> np.ndarray:
-        """(n,) True where a unit point lies within min_interval cells of a line of the family
-        (distance in cell-scaled unit coordinates, seam-aware)."""
+    def _cell_sizes(self, n: int = 40) -> np.ndarray:
+        """(2,) mean 3D size (mm) of a cell along rows (1/M of u) and along columns (1/N of v),
+        area-weighted over the surface."""
+        uu, vv = self.surface.grid(n, n)
+        with np.errstate(invalid="ignore"):
+            der = self.surface.evaluate(uu.ravel(), vv.ravel(), order=1)
+            su, sv = np.linalg.norm(der.r_u, axis=1), np.linalg.norm(der.r_v, axis=1)
+            area = np.linalg.norm(np.cross(der.r_u, der.r_v), axis=1)
+        ok = np.isfinite(area) & (area > 0)
+        w = area[ok] / area[ok].sum()
+        return np.array([np.sum(w * su[ok]) * self.dom.width / self.M,
+                         np.sum(w * sv[ok]) * self.dom.height / self.N])
+
+    def _near(self, fam: str, xyz: np.ndarray, radius: np.ndarray, extra: list[np.ndarray] = ()) -> np.ndarray:
+        """(n,) True where a line of the family (or one of `extra` (k, 3) polylines) passes
+        within `radius` (n,) mm of the points xyz (n, 3)."""
         from scipy.spatial import cKDTree
-        data = self.unit[fam]
+        data = [ln.xyz for ln in self.lines if ln.family == fam] + list(extra)
         if not data:
-            return np.zeros(len(pts), bool)
-        scale = np.array([self.M, self.N], dtype=float)
-        box = np.where(self.per, scale, 4.0 * scale)
-        shift = np.where(self.per, 0.0, scale)
-        allp = np.concatenate(data) * scale + shift
-        q = pts * scale + shift
-        allp = np.where(self.per, np.mod(allp, box), allp)
-        q = np.where(self.per, np.mod(q, box), q)
-        allp = np.clip(allp, 0.0, box * (1 - 1e-12))
-        q = np.clip(q, 0.0, box * (1 - 1e-12))
-        dist, _ = cKDTree(allp, boxsize=box).query(q, k=1)
-        return dist < self.min_interval
+            return np.zeros(len(xyz), bool)
+        dist, _ = cKDTree(np.concatenate(data)).query(xyz, k=1)
+        return dist < radius
 
     # -- the levels
     def _seed_point(self, probe: _Probe, node: int) -> tuple[float, float]:
@@ -955,18 +956,46 @@ class _Seeder:
             out[fam] = (row_angle, 90.0 - row_angle)
         return out
 
+    def probe_angles(self, probes: list[_Probe], fam: str, n: int = 64) -> np.ndarray:
+        """Mean angle (deg, 3D-length weighted) at which the family crosses each probe."""
+        x = (np.arange(n) + 0.5) / n
+        out = np.zeros(len(probes))
+        if not probes:
+            return out
+        pts = np.concatenate([np.stack([x, np.full(n, p.pos)] if p.kind == 0 else [np.full(n, p.pos), x], -1)
+                              for p in probes])
+        u, v = self.dom.from_unit(pts[:, 0], pts[:, 1])
+        y = np.stack([u, v], -1)
+        sgn = np.full(len(y), float(self.tracer.labels[fam]))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = field(self.tracer.atlas, np.zeros(len(y), int), y, sgn, None)
+        du = np.abs(f.d[:, 0] / self.dom.width * self.M)
+        dv = np.abs(f.d[:, 1] / self.dom.height * self.N)
+        kind = probes[0].kind
+        along, across = (du, dv) if kind == 0 else (dv, du)
+        ang = np.degrees(np.arctan2(across, along)).reshape(len(probes), n)
+        speed = np.linalg.norm(f.ru if kind == 0 else f.rv, axis=1).reshape(len(probes), n)
+        ok = np.isfinite(ang) & np.isfinite(speed)
+        w = np.where(ok, speed, 0.0)
+        return np.sum(np.where(ok, ang, 0.0) * w, axis=1) / np.maximum(w.sum(axis=1), 1e-300)
+
     def run(self, console=None) -> list[Line]:
         angles = self.family_angles()
         for kind, probes in ((0, self.rows), (1, self.cols)):
             fams = [f for f in FAMILIES if angles[f][kind] >= self.rules.family_angle]
-            level = []
-            for probe in probes:
-                for fam in fams:
-                    level.append((probe, fam, "root"))
-            self.level_no = 0
-            while level:
-                level = self._level(level)
-                self.level_no += 1
+            lead, rest = [], []
+            for fam in fams:
+                # probes the family crosses most steeply first (ties: bisection order); the first
+                # (lead) probe is bisected on its own, the others then together, level by level
+                rank = np.round(self.probe_angles(probes, fam))
+                order = np.argsort(-rank, kind="stable")
+                lead.append((probes[order[0]], fam, "root"))
+                rest += [(probes[k], fam, "root") for k in order[1:]]
+            for level in (lead, rest):
+                self.level_no = 0
+                while level:
+                    level = self._level(level)
+                    self.level_no += 1
         return self.lines
 
     def _level(self, level: list) -> list:
@@ -996,14 +1025,16 @@ class _Seeder:
             return nxt
         seeds_unit = np.array([self._seed_point(p, m) for p, _, m, _, _ in cand])
         fams = [c[1] for c in cand]
+        u, v = self.dom.from_unit(seeds_unit[:, 0], seeds_unit[:, 1])
+        seeds = np.stack([u, v], -1)
+        seeds_xyz = self.surface.points(u, v)
+        radius = self.min_interval * self.cell_mm[np.array([c[0].kind for c in cand])]
         keep = np.ones(len(cand), bool)
         for fam in FAMILIES:
             sel = np.array([f == fam for f in fams])
             if sel.any():
-                keep[sel] &= ~self._near(fam, seeds_unit[sel])
+                keep[sel] &= ~self._near(fam, seeds_xyz[sel], radius[sel])
         # the angle rule and bad seeds (umbilics)
-        u, v = self.dom.from_unit(seeds_unit[:, 0], seeds_unit[:, 1])
-        seeds = np.stack([u, v], -1)
         sgn = np.array([self.tracer.labels[f] for f in fams], dtype=float)
         keep &= self._steep(seeds, sgn, [c[0] for c in cand])
         idx = np.flatnonzero(keep)
@@ -1018,13 +1049,13 @@ class _Seeder:
         self.traced += len(idx)
         # accept in priority order; a candidate loses to lines accepted before it in this batch
         batch: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}
+        batch_xyz: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}
         for j, line in zip(idx, lines):
             probe, fam, m, iv, _ = cand[j]
             if not self._line_ok(line, probe):
                 continue
             if batch[fam]:
-                near = self._near_batch(batch[fam], seeds_unit[j])
-                if near:
+                if self._near(fam, seeds_xyz[j:j + 1], radius[j:j + 1], batch_xyz[fam])[0]:
                     continue
                 if iv is not None:
                     x = np.concatenate([self._crossings(P, probe) for P in batch[fam]])
@@ -1035,6 +1066,7 @@ class _Seeder:
             self._register(line)
             self.log.append((fam, probe.kind, probe.index, iv, m, self.level_no))
             batch[fam].append(self.unit[fam][-1])
+            batch_xyz[fam].append(line.xyz)
         return nxt
 
     def _cell_delta(self, d: np.ndarray) -> np.ndarray:
@@ -1046,22 +1078,13 @@ class _Seeder:
         return d * np.array([self.M, self.N])
 
     def _line_ok(self, line: Line, probe: _Probe) -> bool:
-        """Whole-line rules: it crosses the probe's direction steeply enough on average, and it
-        keeps `umbilic_clearance` cells away from every umbilic."""
-        P = self._unit(line)
-        um = self.tracer.umbilics_uv
-        if len(um) and self.rules.umbilic_clearance > 0:
-            us, ut = self.dom.to_unit(um[:, 0], um[:, 1])
-            U = np.stack([us, ut], -1)
-            for q in U:
-                dist = np.linalg.norm(self._cell_delta(P - q), axis=1)
-                if dist.min() < self.rules.umbilic_clearance:
-                    return False
-        return True
-
-    def _near_batch(self, polylines: list[np.ndarray], pt: np.ndarray) -> bool:
-        d = self._cell_delta(np.concatenate(polylines) - pt)
-        return bool(np.min(np.hypot(d[:, 0], d[:, 1])) < self.min_interval)
+        """A line that passes closer than `umbilic_clearance` cells to an umbilic hugs the line
+        of curvature through it (a sliver patch); the umbilic's two-sided patch covers that."""
+        um = self.tracer.umbilics_xyz
+        if not len(um) or self.rules.umbilic_clearance <= 0:
+            return True
+        dist = np.linalg.norm(line.xyz[:, None, :] - um[None, :, :], axis=2).min()
+        return bool(dist >= self.rules.umbilic_clearance * self.cell_mm[probe.kind])
 
     def _steep(self, seeds: np.ndarray, sgn: np.ndarray, probes: list[_Probe]) -> np.ndarray:
         """The angle rule: the line's direction crosses the probe at >= min_crossing_angle."""

@@ -1,8 +1,9 @@
 """Nets of lines of curvature from closed forms, independent of the tracer (mm, radians).
 
-Each builder returns (surface, net, truth): the project's `Surface`, a net with the fields the
-patch builder reads (`lines`: family, closed, uv (n, 2), xyz (n, 3); `umbilics`), and a dict of
-expected figures computed here from the closed forms only (DESIGN.md, Ground truth):
+Each builder returns (surface, net, truth): the project's `Surface`, a `pipeline.net.Net` (its
+lines sampled from the closed forms, closed ones repeating their first sample at the end as
+the tracer does), and a dict of expected figures computed here from the closed forms only
+(DESIGN.md, Ground truth):
 
 - `cyclide_net`: ring Dupin cyclide, circles u = 2 pi i / m and v = 2 pi j / n: m n four-sided
   patches on a torus (V - E + F = 0).
@@ -234,9 +235,11 @@ def bspline_net(samples_per_unit: int = 400):
     lines = []
     n = samples_per_unit
     for c in (0.2, 0.4, 0.6, 0.8):
-        lines.append(line("max", 0.0, 1.0, n, lambda t, c=c: np.column_stack([t, c + amp * np.sin(TWO_PI * t)])))
+        lines.append(line("max", 0.0, 1.0, n,
+                          lambda t, c=c: np.column_stack([t, c + amp * np.sin(TWO_PI * t)])))
     for d in (0.15, 0.35, 0.55, 0.75, 0.9):
-        lines.append(line("min", 0.0, 1.0, n, lambda t, d=d: np.column_stack([d + amp * np.sin(TWO_PI * t), t])))
+        lines.append(line("min", 0.0, 1.0, n,
+                          lambda t, d=d: np.column_stack([d + amp * np.sin(TWO_PI * t), t])))
     lines.append(line("min", 0.0, 0.5, n // 2, lambda t: np.column_stack([np.full_like(t, 0.45), t])))
     lines.append(line("max", 1.0, 0.8, n // 5, lambda t: np.column_stack([t, np.full_like(t, 0.9)])))
     lines.append(line("min", 1.0, 0.85, n // 6, lambda t: np.column_stack([np.full_like(t, 0.82), t])))

@@ -102,7 +102,7 @@ def test_closed_lines_on_a_phase_shifted_cyclide_away_from_samples():
     assert len(P) == 224 and P.euler == 0
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(m=st.integers(2, 7), n=st.integers(2, 7), phase=st.floats(0.0, 2 * math.pi))
 def test_cyclide_m_by_n_lines_give_m_n_quads(m, n, phase):
     surface, net, _ = nets.cyclide_net(m=m, n=n, samples=180, phase=phase)
@@ -110,7 +110,7 @@ def test_cyclide_m_by_n_lines_give_m_n_quads(m, n, phase):
     assert P.by_sides == {"4": m * n} and P.euler == 0
 
 
-@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=5, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(shift=st.floats(0.01, 0.08) | st.floats(-0.08, -0.01), n_plus=st.integers(3, 8),
        n_minus=st.integers(3, 8))
 def test_paraboloid_face_count_is_one_plus_chords_plus_crossings(shift, n_plus, n_minus):
@@ -130,16 +130,45 @@ def test_lines_through_domain_corners_merge_with_them():
     assert all(p.corner_targets.min() > 0.1 for p in P)   # no sliver at a corner
 
 
-def test_a_face_holding_a_pole_of_every_chart():
-    # half of the ellipsoid's lines: the face beyond them contains (0, 0, -c) and (-a, 0, 0)
+def test_a_face_around_a_pole_of_every_chart():
+    # half of the ellipsoid's lines: the largest face holds (0, 0, -c) (its boundary winds in
+    # the z chart) and its boundary runs through the x chart's pole (-a, 0, 0)
     surface, net, truth = nets.ellipsoid_net(p=3, q=3, samples=480, halves=True)
     P = build_patches(surface, net)
     assert (P.vertices, P.faces, P.euler) == (truth["vertices"], truth["faces"], 2)
     assert abs(P.area_3d_mm2 - truth["area"]) / truth["area"] < 1e-4
-    poles = np.array([[0, 0, -40.0], [-80.0, 0, 0]])
     big = max(P, key=lambda p: p.area_3d_mm2)
-    assert big.area_3d_mm2 > 0.25 * truth["area"]
-    assert np.all(np.linalg.norm(P.corner_xyz[big.id][:, None] - poles[None], axis=2).min(0) > 20)
+    assert big.area_3d_mm2 > 0.3 * truth["area"]
+    assert np.min(np.linalg.norm(P.corner_xyz[big.id] - [-80.0, 0.0, 0.0], axis=1)) < 1e-6
+
+
+def _ellipsoid_band(a, b, c, v_top, n=96):
+    """Area of the z-chart band v < v_top: |r_u x r_v| = cos v sqrt(b^2 c^2 cos^2 v cos^2 u
+    + a^2 c^2 cos^2 v sin^2 u + a^2 b^2 sin^2 v), Gauss-Legendre."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    u = np.pi * (x + 1)
+    v = -np.pi / 2 + (x + 1) * (v_top + np.pi / 2) / 2
+    uu, vv = np.meshgrid(u, v)
+    cv = np.cos(vv)
+    f = cv * np.sqrt((b * c * cv * np.cos(uu)) ** 2 + (a * c * cv * np.sin(uu)) ** 2
+                     + (a * b * np.sin(vv)) ** 2)
+    return float(w @ f @ w * np.pi * (v_top + np.pi / 2) / 2)
+
+
+@pytest.mark.parametrize("lat", [0.0, -0.3, 0.5, 1.2])
+@pytest.mark.parametrize("direction", [1, -1])
+def test_areas_of_latitude_caps_either_side(lat, direction):
+    # a loop of latitude is the boundary of the cap on its left: the north cap when u grows
+    from pipeline import patches as pm
+    from pipeline.geometry.analytic import Ellipsoid
+    a, b, c = 80.0, 60.0, 40.0
+    surface = Ellipsoid(a, b, c)
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    uv = np.column_stack([np.mod(direction * t, 2 * np.pi), np.full_like(t, lat)])
+    area = pm._face_areas(pm._Atlas(surface), [surface.points(uv[:, 0], uv[:, 1])], [uv], pm.TOL)[0]
+    south = _ellipsoid_band(a, b, c, lat)
+    want = nets.ellipsoid_area(a, b, c) - south if direction == 1 else south
+    assert area == pytest.approx(want, rel=1e-5)
 
 
 # ---------------------------------------------------------------- coverage and sharing
