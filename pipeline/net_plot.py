@@ -17,25 +17,34 @@ MAX_COLOUR = "#d62728"   # red
 MIN_COLOUR = "#1f5fd6"   # blue
 
 
-def view_angles(points: np.ndarray) -> tuple[float, float]:
-    """(elev, azim) in degrees that show a surface sampled at points (n, 3) well.
+def view_angles(surface: Surface, n: int = 40) -> tuple[float, float]:
+    """(elev, azim) in degrees that show the surface's shape.
 
-    A panel (one bbox extent much smaller than the others) is seen from the side its normal
-    mostly points to, tilted so that its relief still reads; round bodies get an oblique view.
+    Closed bodies (a periodic parameter) get a standard oblique view. Open panels are seen from
+    35 deg above the horizon, from the azimuth (in 15 deg steps) where the facing side shows the
+    most area, i.e. where the panel is least foreshortened and least self-hidden.
     """
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    span = hi - lo
-    thin = int(np.argmin(span))
-    if span[thin] > 0.6 * np.sort(span)[1]:
-        return 24.0, -55.0
-    centred = points - points.mean(axis=0)
-    # the side of the thin axis where the surface bulges (its centre lies further out)
-    sign = 1.0 if np.mean(centred[:, thin] ** 3) <= 0 else -1.0
-    if thin == 2:
-        return (50.0 if sign > 0 else -50.0), -60.0
-    if thin == 0:
-        return 25.0, (20.0 if sign > 0 else 200.0)
-    return 25.0, (-70.0 if sign > 0 else 110.0)
+    if any(surface.periodic):
+        return 28.0, -58.0
+    from .geometry.diffgeo import unit_normal
+    uu, vv = surface.grid(n, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        der = surface.evaluate(uu.ravel(), vv.ravel(), order=1)
+        cr = np.cross(der.r_u, der.r_v)
+    area = np.linalg.norm(cr, axis=1)
+    nrm = cr / np.maximum(area, 1e-300)[:, None]
+    ok = np.isfinite(nrm).all(axis=1)
+    best, best_score = (35.0, -58.0), -np.inf
+    for elev in (35.0, -35.0):
+        for azim in np.arange(-180.0, 180.0, 15.0):
+            eye = _eye_direction(elev, azim)
+            facing = nrm[ok] @ eye
+            # the side facing the viewer: both orientations of the normal are a visible side
+            score = max(np.sum(area[ok] * np.clip(facing, 0, None)), np.sum(area[ok] * np.clip(-facing, 0, None)))
+            score *= 1.0 if elev > 0 else 0.97      # prefer looking from above on a tie
+            if score > best_score * (1.0 + 1e-9) or best_score == -np.inf:
+                best, best_score = (elev, float(azim)), score
+    return best
 
 
 def plot_net(surface: Surface, net: Net, path: str | Path, *, n: int = 70, title: str | None = None) -> None:
@@ -51,7 +60,7 @@ def plot_net(surface: Surface, net: Net, path: str | Path, *, n: int = 70, title
     _, pts = draw_shaded(ax, surface, np.zeros(uu.shape), uu, vv, cmap="Greys", limits=(-1.0, 6.0),
                          alpha=0.55)
     flat = pts.reshape(-1, 3)
-    elev, azim = view_angles(flat)
+    elev, azim = view_angles(surface)
     centre = 0.5 * (flat.min(axis=0) + flat.max(axis=0))
     eye = _eye_direction(elev, azim)
     ax.computed_zorder = False          # lines over the surface; hidden parts are culled below

@@ -4,6 +4,7 @@ from its module), records its figures in the report and writes its files into th
 from __future__ import annotations
 
 from .chain import Job
+from .files import write_json
 
 
 def surface_step(job: Job) -> None:
@@ -28,4 +29,64 @@ def surface_step(job: Job) -> None:
             note["summary"] = "surface.png"
 
 
-STEPS = [surface_step]
+def net_step(job: Job) -> None:
+    from .net_plot import plot_net
+    from .tracing import build_net
+    surface = job.artifacts["surface"].surface
+    with job.stage("net") as note:
+        net = build_net(surface, job.cfg.net, console=job.console)
+        job.artifacts["net"] = net
+        counts = net.counts()
+        job.report["net"] = {**counts, "closed": sum(1 for line in net.lines if line.closed),
+                             "spacing": net.spacing()}
+        write_json(job.path("net.json"), net.to_json())
+        note["summary"] = (f"{counts['lines_max']} max + {counts['lines_min']} min lines of curvature, "
+                           f"{counts['umbilics']} umbilics")
+    if job.cfg.output.plots:
+        plot_net(surface, net, job.path("net.png"))
+
+
+def patches_step(job: Job) -> None:
+    from .flatten import flatten_edges
+    from .patches import build_patches
+    surface = job.artifacts["surface"].surface
+    with job.stage("patches") as note:
+        patches = build_patches(surface, job.artifacts["net"])
+        flat = flatten_edges(surface, patches.unique_edges())
+        job.artifacts["patches"], job.artifacts["flat"] = patches, flat
+        job.report["patches"] = {"count": len(patches), "by_sides": patches.by_sides,
+                                 "vertices": patches.vertices, "euler": patches.euler,
+                                 "area_3d_mm2": patches.area_3d_mm2,
+                                 "coverage_error_pct": 100 * (patches.area_3d_mm2 / job.report["surface"]["area_mm2"] - 1),
+                                 "warnings": list(patches.warnings)}
+        sides = ", ".join(f"{n} {k}-sided" for k, n in sorted(patches.by_sides.items(), key=lambda kv: int(kv[0])))
+        note["summary"] = f"{len(patches)} principal patches ({sides})"
+    for warning in patches.warnings:
+        job.console.info(f"  warning: {warning}")
+
+
+def unfold_step(job: Job) -> None:
+    from .patches_json import save_patches_json
+    from .unfold import unfold
+    surface, patches, flat = (job.artifacts[k] for k in ("surface", "patches", "flat"))
+    surface = surface.surface
+    with job.stage("unfold") as note:
+        quads = unfold(patches.patches, flat, max_iterations=job.cfg.unfold.max_iterations,
+                       tolerance=job.cfg.unfold.tolerance, on_failure="report")
+        job.artifacts["quads"] = quads
+        job.report["unfold"] = {"e_ang_ave_deg": quads.e_ang_ave_deg, "e_ang_max_deg": quads.e_ang_max_deg,
+                                "e_area_pct": quads.e_area_pct, "e_area_abs_pct": quads.e_area_abs_pct,
+                                "time_ms": quads.time_ms, "solve_ms": quads.solve_ms,
+                                "newton_iterations_ave": quads.newton_iterations_ave,
+                                "failures": [{"patch": pid, "reason": why} for pid, why in quads.failures]}
+        save_patches_json(job.path("patches.json"), surface, patches.patches, flat=flat, quads=quads)
+        note["summary"] = (f"E_Ang ave {quads.e_ang_ave_deg:.3f} deg, max {quads.e_ang_max_deg:.3f} deg, "
+                           f"E_Area {quads.e_area_pct:.3f} % ({quads.time_ms:.2f} ms)")
+    for pid, why in quads.failures:
+        job.console.info(f"  patch {pid} not unfolded: {why}")
+    if job.cfg.output.plots:
+        from .errors_plot import plot_errors
+        plot_errors(surface, patches, quads, job.path("errors.png"))
+
+
+STEPS = [surface_step, net_step, patches_step, unfold_step]

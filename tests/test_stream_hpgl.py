@@ -30,6 +30,11 @@ def session(prof, **sim_args):
             yield sim, transport
 
 
+def sent_bytes(text: str) -> int:
+    """What a silent plotter receives: the job and the one OS; probing it."""
+    return len(b"".join(split_hpgl(text.encode()))) + len(b"OS;")
+
+
 def job_commands(sim) -> list[bytes]:
     return [c for c in sim.machine.commands if c not in (b"OS;",)]
 
@@ -60,7 +65,7 @@ def test_slow_plotter_is_held_back_by_flow_control(flow):
     prof = graphtec(flow, chunk_bytes=128)
     with session(prof, buffer_bytes=400, time_scale=0.5, mute=True) as (sim, t):
         result = HpglStreamer(t, split_hpgl(text.encode()), prof, timeouts=FAST).run()
-        assert sim.wait_idle(10)
+        assert sim.wait_idle(10, sent_bytes(text))
     assert not result.answers
     assert (sim.xoffs if flow == "xonxoff" else sim.cts_drops) > 0
     assert sim.overflows == 0 and strokes(sim.machine.strokes) == hpgl_path(text)
@@ -80,7 +85,7 @@ def test_silent_plotter_without_flow_control_is_paced_by_time():
     # the estimate uses the profile's speeds; this plotter is four times faster than that
     with session(prof, buffer_bytes=400, time_scale=0.25, mute=True) as (sim, t):
         HpglStreamer(t, split_hpgl(text.encode()), prof, timeouts=FAST).run()
-        assert sim.wait_idle(10)
+        assert sim.wait_idle(10, sent_bytes(text))
     assert sim.overflows == 0 and strokes(sim.machine.strokes) == hpgl_path(text)
 
 
@@ -90,7 +95,7 @@ def test_unpaced_host_overflows_the_simulated_plotter():
     prof = graphtec("none")
     with session(prof, buffer_bytes=400, time_scale=0.5, mute=True) as (sim, t):
         t.write(text.encode(), 5.0)
-        sim.wait_idle(10)
+        assert sim.wait_idle(10, len(text))
     assert sim.overflows > 0 and strokes(sim.machine.strokes) != hpgl_path(text)
 
 

@@ -140,7 +140,6 @@ class PlotterSim(SimDevice):
         self._cond = threading.Condition()
         self._told_stop = False
         self._busy = False
-        self._last_rx = time.monotonic()
         self.overflows = self.xoffs = self.cts_drops = 0
 
     def on_start(self) -> None:
@@ -148,7 +147,6 @@ class PlotterSim(SimDevice):
 
     def on_byte(self, byte: int) -> None:
         with self._cond:
-            self._last_rx = time.monotonic()
             if len(self._buf) >= self.buffer_bytes:
                 self.overflows += 1
                 return
@@ -170,14 +168,14 @@ class PlotterSim(SimDevice):
         if self.host_flow() == self.handshake:    # the host obeys; else it keeps sending
             self.hold_rx(stop)
 
-    def wait_idle(self, timeout: float, quiet_s: float = 0.1) -> bool:
-        """Wait until the wire has been quiet for `quiet_s` and every complete command has
-        run (for hosts that get no answers). False on timeout."""
+    def wait_idle(self, timeout: float, received: int = 0) -> bool:
+        """Wait until `received` bytes came over the wire and every complete command among
+        them has run (for hosts that get no answers). False on timeout."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while time.monotonic() < deadline:
-                quiet = time.monotonic() - self._last_rx >= quiet_s
-                if quiet and not self._busy and take_command(bytearray(self._buf)) is None:
+                if (self.received >= received and not self._busy
+                        and take_command(bytearray(self._buf)) is None):
                     return True
                 self._cond.wait(0.02)
             return False
