@@ -5,8 +5,8 @@ surface:
   b: 60
   c: 40
 net:
-  rows: 9
-  cols: 10
+  rows: 10
+  cols: 20
 strips:
   mode: woven
 material: paper

@@ -6,7 +6,7 @@ surface:
 fairing:
   lambda_f: 0.01
 net:
-  rows: 10
+  rows: 9
   cols: 12
 strips:
   mode: two_layer

@@ -4,8 +4,8 @@ surface:
   c: 100
   half_width: 100
 net:
-  rows: 10
-  cols: 10
+  rows: 8
+  cols: 7
 strips:
   mode: woven
 material: pet_0.35

@@ -142,7 +142,7 @@ class NetConfig(_Model):
     """Section 3.3: M x N bisection seeding; 3.4: add and delete lines."""
     rows: int = Field(default=10, ge=1)
     cols: int = Field(default=10, ge=1)
-    min_interval: float = Field(default=0.02, gt=0, lt=1)
+    min_interval: float = Field(default=0.5, gt=0)
     tolerance: float = Field(default=1e-9, gt=0)
     add: list[SeedEdit] = []
     delete: list[SeedEdit] = []

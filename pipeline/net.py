@@ -108,6 +108,14 @@ class Net:
         return {"lines_max": len(self.family("max")), "lines_min": len(self.family("min")),
                 "umbilics": int(len(self.umbilics_xyz))}
 
+    def report(self) -> dict:
+        """report.json's `net` section: {lines_max, lines_min, umbilics, closed, spacing}.
+
+        spacing: {"max": {"min_mm", "mean_mm", "max_mm", "count"}, "min": {...}} (see `spacing`).
+        """
+        return {**self.counts(), "closed": sum(1 for ln in self.lines if ln.closed),
+                "spacing": self.spacing()}
+
     def with_lines(self, lines: Iterable[Line]) -> "Net":
         return Net(tuple(lines), self.umbilics_uv, self.umbilics_xyz, self.surface)
 
@@ -133,17 +141,22 @@ class Net:
         are the widths of the strips between neighbouring F lines. Returns
         {"max": {"min_mm", "mean_mm", "max_mm", "count"}, "min": {...}}; None where no distances.
         """
+        maxs, mins = self.family("max"), self.family("min")
+        # positions (mm along each line) of its crossings with the other family, computed once
+        along = {("max", i): [] for i in range(len(maxs))}
+        along.update({("min", j): [] for j in range(len(mins))})
+        for i, a in enumerate(maxs):
+            for j, b in enumerate(mins):
+                c = crossings(a, b)
+                if len(c["s_a"]):
+                    along[("max", i)].append(c["s_a"])
+                    along[("min", j)].append(c["s_b"])
         out = {}
-        for fam in FAMILIES:
+        for fam, others in (("max", mins), ("min", maxs)):
             other = "min" if fam == "max" else "max"
-            gaps: list[np.ndarray] = []
-            fam_lines = self.family(fam)
-            for g in self.family(other):
-                pos = []
-                for f in fam_lines:
-                    c = crossings(g, f)
-                    if len(c):
-                        pos.append(c["s_a"])
+            gaps = []
+            for j, g in enumerate(others):
+                pos = along[(other, j)]
                 if not pos:
                     continue
                 p = np.sort(np.concatenate(pos))
@@ -215,17 +228,31 @@ def crossings(a: Line, b: Line, *, tol: float | None = None) -> dict[str, np.nda
     s_a = sa[ia] + t * la[ia]
     s_b = sb[ib] + u * lb[ib]
     xyz = 0.5 * (qa[ok] + qb[ok])
-    # merge duplicates (a crossing at a shared vertex is found in two or four segment pairs)
+    # merge duplicates: a crossing at a shared vertex is found in two or four segment pairs, and on
+    # a closed line s = 0 and s = length are the same point
+    la_tot, lb_tot = sa[-1], sb[-1]
+    if a.closed:
+        s_a = np.where(s_a >= la_tot - 1e-9 * max(la_tot, 1.0), s_a - la_tot, s_a)
+    if b.closed:
+        s_b = np.where(s_b >= lb_tot - 1e-9 * max(lb_tot, 1.0), s_b - lb_tot, s_b)
     order = np.argsort(s_a)
-    keep = np.ones(len(order), bool)
-    step = 0.5 * min(la.min(initial=np.inf), lb.min(initial=np.inf)) if len(la) else 0.0
-    sa_sorted, sb_sorted = s_a[order], s_b[order]
-    for j in range(1, len(order)):
-        if abs(sa_sorted[j] - sa_sorted[j - 1]) < max(step, 1e-9) * 0.5 + 1e-9 and \
-                abs(sb_sorted[j] - sb_sorted[j - 1]) < max(step, 1e-9) * 0.5 + 1e-9:
-            keep[j] = False
-    # also the closing vertex of closed lines (s = 0 and s = length are one point)
-    o = order[keep]
+    tol_s = 0.5 * max(float(la.max()), float(lb.max()))
+    keep = []
+    for j in order:
+        dup = False
+        for k in keep:
+            da_ = abs(s_a[j] - s_a[k])
+            db_ = abs(s_b[j] - s_b[k])
+            if a.closed:
+                da_ = min(da_, la_tot - da_)
+            if b.closed:
+                db_ = min(db_, lb_tot - db_)
+            if da_ < tol_s and db_ < tol_s:
+                dup = True
+                break
+        if not dup:
+            keep.append(j)
+    o = np.array(keep, dtype=int)
     return {"xyz": xyz[o], "seg_a": ia[o], "seg_b": ib[o], "t_a": t[o], "t_b": u[o],
             "s_a": s_a[o], "s_b": s_b[o], "gap": gap[o]}
 
@@ -256,7 +283,10 @@ def edit_net(net: Net, surface, add: Sequence = (), delete: Sequence = (), *, tr
         tracer = tracer or Tracer(surface, tolerance=tolerance)
         items = [_edit_fields(item) for item in add]
         seeds = np.array([[u, v] for u, v, _ in items], dtype=float)
-        lines += tracer.trace(seeds, [fam for _, _, fam in items])
+        try:
+            lines += tracer.trace(seeds, [fam for _, _, fam in items])
+        except GeometryError as exc:
+            raise GeometryError(f"net.add: {exc}") from None
     return net.with_lines(lines)
 
 

@@ -1,8 +1,7 @@
 """`net.png`: the surface shaded, max lines red, min lines blue, umbilics marked (section 3.1 colours).
 
-Units: model space mm, true aspect (equal scale on x, y, z). The view direction is chosen from
-the surface's shape: looking along the bounding box's thinnest axis tilted by 35 degrees for
-flat-ish panels (so the whole panel shows), and from a standard oblique view for round bodies.
+Units: model space mm, true aspect (equal scale on x, y, z). Oblique views (`view_angles`); on
+closed bodies the parts of lines on the far side are drawn faint (back-face test of the normal).
 """
 from __future__ import annotations
 
@@ -18,33 +17,23 @@ MIN_COLOUR = "#1f5fd6"   # blue
 
 
 def view_angles(surface: Surface, n: int = 40) -> tuple[float, float]:
-    """(elev, azim) in degrees that show the surface's shape.
-
-    Closed bodies (a periodic parameter) get a standard oblique view. Open panels are seen from
-    35 deg above the horizon, from the azimuth (in 15 deg steps) where the facing side shows the
-    most area, i.e. where the panel is least foreshortened and least self-hidden.
+    """(elev, azim) in degrees that show the surface's shape: an oblique view from azimuth
+    -60 deg (both horizontal axes read in perspective), 35 deg above the horizon for panels that
+    mostly face up or down (a hood, a saddle), 25 deg for upright ones (a wheelhouse), 28 deg for
+    closed bodies (a periodic parameter).
     """
+    azim = -60.0
     if any(surface.periodic):
-        return 28.0, -58.0
-    from .geometry.diffgeo import unit_normal
+        return 28.0, azim
     uu, vv = surface.grid(n, n)
     with np.errstate(invalid="ignore", divide="ignore"):
         der = surface.evaluate(uu.ravel(), vv.ravel(), order=1)
         cr = np.cross(der.r_u, der.r_v)
-    area = np.linalg.norm(cr, axis=1)
-    nrm = cr / np.maximum(area, 1e-300)[:, None]
-    ok = np.isfinite(nrm).all(axis=1)
-    best, best_score = (35.0, -58.0), -np.inf
-    for elev in (35.0, -35.0):
-        for azim in np.arange(-180.0, 180.0, 15.0):
-            eye = _eye_direction(elev, azim)
-            facing = nrm[ok] @ eye
-            # the side facing the viewer: both orientations of the normal are a visible side
-            score = max(np.sum(area[ok] * np.clip(facing, 0, None)), np.sum(area[ok] * np.clip(-facing, 0, None)))
-            score *= 1.0 if elev > 0 else 0.97      # prefer looking from above on a tie
-            if score > best_score * (1.0 + 1e-9) or best_score == -np.inf:
-                best, best_score = (elev, float(azim)), score
-    return best
+    cr = cr[np.isfinite(cr).all(axis=1)]
+    # area-weighted normal; the panel's visible side from above is the one whose normal is up
+    up = float(np.abs(cr[:, 2]).sum())
+    total = float(np.linalg.norm(cr, axis=1).sum())
+    return (35.0 if up >= 0.2 * total else 25.0), azim
 
 
 def plot_net(surface: Surface, net: Net, path: str | Path, *, n: int = 70, title: str | None = None) -> None:
@@ -57,7 +46,7 @@ def plot_net(surface: Surface, net: Net, path: str | Path, *, n: int = 70, title
 
     uu, vv = surface_grid(surface, n)
     fig, ax = _figure_3d(size=(8, 7))
-    _, pts = draw_shaded(ax, surface, np.zeros(uu.shape), uu, vv, cmap="Greys", limits=(-1.0, 6.0),
+    _, pts = draw_shaded(ax, surface, np.zeros(uu.shape), uu, vv, cmap="Greys", limits=(-1.0, 2.5),
                          alpha=0.55)
     flat = pts.reshape(-1, 3)
     elev, azim = view_angles(surface)
@@ -69,7 +58,7 @@ def plot_net(surface: Surface, net: Net, path: str | Path, *, n: int = 70, title
         colour = MAX_COLOUR if line.family == "max" else MIN_COLOUR
         xyz = line.xyz + 2e-3 * np.linalg.norm(np.ptp(flat, axis=0)) * eye
         front = _facing(surface, line.uv, line.xyz, centre, eye) if closed else np.ones(len(xyz), bool)
-        for part, style in ((front, dict(lw=1.2, alpha=1.0)), (~front, dict(lw=0.6, alpha=0.18))):
+        for part, style in ((front, dict(lw=1.2, alpha=1.0)), (~front, dict(lw=0.6, alpha=0.12))):
             seg = _runs(part)
             for a, b in seg:
                 ax.plot(xyz[a:b, 0], xyz[a:b, 1], xyz[a:b, 2], color=colour, zorder=3, **style)

@@ -13,10 +13,10 @@ error is measured in mm through the Jacobian). A seed gives two fronts (forward,
 share their step size (lock step), so that eq. 2's three distances compare points at equal arc
 lengths. A front ends
 
-- on the domain boundary: the crossing step is re-solved by Newton on its length, and the end
+- on the domain boundary: the crossing step is re-solved (its length by Newton), and the end
   point is put exactly on the boundary ("boundary");
 - near an umbilic (closer than `umbilic_radius`, or umbilicity below `umbilicity_stop`): the
-  umbilic is recorded ("umbilic");
+  umbilic is recorded in the net ("umbilic");
 - when the two fronts of a seed meet (eq. 2): the last three tip distances d_-1, d_0, d_1 are
   all below the prescribed distance and d_0 is the smallest. Both fronts go back to d_0 and are
   stepped by half their along-curve offset (Newton), and the remaining gap is distributed with
@@ -25,15 +25,16 @@ lengths. A front ends
 Periodic parameters are never wrapped during integration (the state is continuous); surfaces
 with an atlas (`Ellipsoid.charts()`) switch a front to the chart of best `chart_quality` when
 its own falls below `chart_switch`, converting state and direction, so poles that are not
-umbilics never stop a line. Output polylines are sampled from the cubic Hermite interpolant of
-the steps (no segment longer than `sample_step`), evaluated on the surface, and given in the
-main chart with periodic parameters wrapped into the domain (see `pipeline.net.Line`).
+umbilics never stop a line. On spline surfaces steps end at knot lines (where the direction
+field is only C1). Output polylines are sampled from a quintic Hermite interpolant of the steps
+(no segment longer than `sample_step` or turning more than `sample_turn`), evaluated on the
+surface, and given in the main chart with periodic parameters wrapped into the domain (see
+`pipeline.net.Line`).
 
 Seeding (section 3.3): see `build_net`.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -56,13 +57,13 @@ class TraceTolerances:
     step_turn: float = 0.17         # rad: a step may turn the 3D tangent by at most this much
     sample_turn: float = 0.035      # rad: ... and an output segment by at most this much
     umbilic_radius: float = 1e-4    # a front stops this close to a known umbilic
+    seed_umbilic_radius: float = 1e-3  # a seed this close to an umbilic is refused
     umbilicity_stop: float = 1e-6   # ... or where (k1 - k2)^2 / (k1^2 + k2^2) falls below this
     chart_switch: float = 0.5       # atlas: leave a chart whose quality falls below this
     close_steps: float = 3.5        # eq. 2: prescribed distance = this * largest of the last 3 steps
     close_gap: float = 2e-3         # ... plus this (the transversal gap a nearly closed loop may have)
     max_length: float = 40.0        # a front longer than this has run away
     max_iterations: int = 200_000
-    newton_iterations: int = 4      # boundary location and loop closing
     safety: float = 0.9             # step size controller
 
 
@@ -71,8 +72,8 @@ TOL = TraceTolerances()
 END_NAMES = ("active", "boundary", "umbilic", "closed", "stalled", "length", "steps")
 _ACTIVE, _BOUNDARY, _UMBILIC, _CLOSED, _STALLED, _LENGTH, _STEPS = range(7)
 
-# Dormand-Prince 5(4): stages c, matrix a, 5th-order weights (= last row, FSAL), error weights
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+# Dormand-Prince 5(4) (stage nodes 0, 1/5, 3/10, 4/5, 8/9, 1, 1): matrix a whose last row is the
+# 5th-order weights (first same as last), 4th-order weights, and their difference for the error
 _A = np.zeros((7, 7))
 _A[1, :1] = [1 / 5]
 _A[2, :2] = [3 / 40, 9 / 40]
@@ -262,6 +263,9 @@ class _Front:
     prev_s: np.ndarray
     prev_chart: np.ndarray
     h_used: np.ndarray
+    knot: np.ndarray          # the last step ended just past a knot line
+    r: np.ndarray             # (n, 3) surface point of y
+    prev_r: np.ndarray
 
 
 class Tracer:
@@ -287,6 +291,8 @@ class Tracer:
         self.umbilics_uv = uv
         self.umbilics_xyz = surface.points(uv[:, 0], uv[:, 1]) if len(uv) else np.empty((0, 3))
         self._records: list[tuple] = []
+        self.stats = {"iterations": 0, "accepted": 0, "rejected": 0}
+        self.knots = None if self.atlas.multi else self._knot_lines()
 
     # -- validation
     def check_seeds(self, seeds: np.ndarray, sgn: np.ndarray, names: Sequence[str]) -> np.ndarray:
@@ -315,7 +321,7 @@ class Tracer:
             xyz = self.surface.points(seeds[ok, 0], seeds[ok, 1])
             chart, y = self.atlas.best_chart(xyz) if self.atlas.multi else (np.zeros(len(ok), int), seeds[ok])
             f = field(self.atlas, chart, y, sgn[ok], None)
-            near = self._near_umbilic(xyz)
+            near = self._near_umbilic(xyz, self.tol.seed_umbilic_radius)
             for j, i in enumerate(ok):
                 if near[j]:
                     problems[int(i)] = "lies on an umbilic (no principal direction there)"
@@ -324,16 +330,65 @@ class Tracer:
                                         f"{f.um[j]:.3g}, no principal direction there)")
         return dict(sorted(problems.items()))
 
-    def _add_umbilic(self, uv: np.ndarray, xyz: np.ndarray) -> None:
-        """Record where a front stopped on low umbilicity away from the known umbilics."""
-        self.umbilics_uv = np.vstack([self.umbilics_uv, uv[None]])
-        self.umbilics_xyz = np.vstack([self.umbilics_xyz, xyz[None]])
+    def umbilics_of(self, lines: Sequence[Line]) -> tuple[np.ndarray, np.ndarray]:
+        """(uv (k, 2), xyz (k, 3)): the known umbilics plus the ends of `lines` that stopped on
+        low umbilicity away from them (each recorded once)."""
+        uv, xyz = [self.umbilics_uv], [self.umbilics_xyz]
+        merge = self.tol.seed_umbilic_radius * self.diag
+        for ln in lines:
+            for k, end in ((0, ln.ends[0]), (-1, ln.ends[1])):
+                if end != "umbilic":
+                    continue
+                p = ln.xyz[k]
+                known = np.concatenate(xyz)
+                if len(known) and np.min(np.linalg.norm(known - p, axis=1)) < merge:
+                    continue
+                uv.append(ln.uv[k][None])
+                xyz.append(p[None])
+        return np.concatenate(uv), np.concatenate(xyz)
 
-    def _near_umbilic(self, xyz: np.ndarray) -> np.ndarray:
+    def _near_umbilic(self, xyz: np.ndarray, radius: float | None = None) -> np.ndarray:
+        """(n,) True where points lie within radius (fraction of the diagonal) of a known umbilic."""
         if not len(self.umbilics_xyz):
             return np.zeros(len(xyz), bool)
         dist = np.linalg.norm(xyz[:, None, :] - self.umbilics_xyz[None, :, :], axis=2).min(axis=1)
-        return dist < self.tol.umbilic_radius * self.diag
+        return dist < (self.tol.umbilic_radius if radius is None else radius) * self.diag
+
+    def _knot_lines(self):
+        """Interior knots (u, v) of a spline surface, where its second derivatives have kinks."""
+        out = []
+        for name, lo, hi in (("knots_u", self.surface.domain.u0, self.surface.domain.u1),
+                             ("knots_v", self.surface.domain.v0, self.surface.domain.v1)):
+            k = getattr(self.surface, name, None)
+            if k is None:
+                return None
+            k = np.unique(np.asarray(k, dtype=float))
+            out.append(k[(k > lo) & (k < hi)])
+        return out
+
+    def _to_knots(self, y: np.ndarray, d: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Shorten steps that would straddle a knot line so they end just past it; (h, clipped).
+
+        The principal directions of a C2 spline are only C1 across its knot lines; a step that
+        straddles one loses the method's order and is rejected again and again. The crossing is
+        predicted from the current slope; a knot closer than 5% of the step counts as passed.
+        """
+        sigma = np.full(len(y), np.inf)
+        for c in (0, 1):
+            kn = self.knots[c]
+            if len(kn) == 0:
+                continue
+            dc = d[:, c]
+            reach = y[:, c] + 0.05 * h * dc
+            up = np.searchsorted(kn, reach, side="right")
+            down = np.searchsorted(kn, reach, side="left") - 1
+            nxt = np.where(dc > 0, kn[np.minimum(up, len(kn) - 1)], kn[np.maximum(down, 0)])
+            valid = np.where(dc > 0, up < len(kn), down >= 0) & (np.abs(dc) > 1e-300)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sc = np.where(valid, (nxt - y[:, c]) / dc, np.inf)
+            sigma = np.minimum(sigma, np.where(sc > 0, sc, np.inf))
+        clip = sigma < h
+        return np.where(clip, sigma * (1.0 + 1e-6) + 1e-9 * self.diag, h), clip
 
     # -- one Runge-Kutta step for a subset of fronts
     def _step(self, chart, y0, d0, t0, sgn, h):
@@ -361,7 +416,8 @@ class Tracer:
         if len(idx) == 0:
             return
         self._records.append((idx.copy(), fr.count[idx].copy(), fr.s[idx].copy(), fr.y[idx].copy(),
-                              fr.d[idx].copy(), fr.chart[idx].copy(), fr.t[idx].copy()))
+                              fr.d[idx].copy(), fr.chart[idx].copy(), fr.t[idx].copy(),
+                              fr.knot[idx].copy()))
         fr.count[idx] += 1
 
     # -- tracing
@@ -409,7 +465,8 @@ class Tracer:
                     chart=chart, sgn=sgn_seed[rep].copy(), end=np.zeros(nf, dtype=int),
                     count=np.zeros(nf, dtype=int), prev_y=y.copy(), prev_d=d.copy(),
                     prev_t=t.copy(), prev_s=np.zeros(nf), prev_chart=chart.copy(),
-                    h_used=np.zeros(nf))
+                    h_used=np.zeros(nf), knot=np.zeros(nf, bool), r=xyz0[rep].copy(),
+                    prev_r=xyz0[rep].copy())
         partner = np.arange(nf) ^ 1
         self._records = []
         self._record(fr, np.arange(nf))
@@ -419,7 +476,6 @@ class Tracer:
         h_max = tol.max_step * self.diag
         h_min = tol.min_step * self.diag
         max_len = tol.max_length * self.diag
-        r_umb = tol.umbilic_radius * self.diag
         has_boundary = (not atlas.multi) and not all(self.surface.periodic)
         it = 0
         while True:
@@ -432,6 +488,10 @@ class Tracer:
                 fr.end[idx] = _STEPS
                 break
             h = fr.h[idx]
+            if self.knots is not None:
+                h, clipped = self._to_knots(fr.y[idx], fr.d[idx], h)
+            else:
+                clipped = np.zeros(len(idx), bool)
             y1, f1, err, ok = self._step(fr.chart[idx], fr.y[idx], fr.d[idx], fr.t[idx], fr.sgn[idx], h)
             with np.errstate(divide="ignore", invalid="ignore"):
                 fac = tol.safety * (self.atol / err) ** 0.2
@@ -450,6 +510,9 @@ class Tracer:
             acc_l[paired] = acc_f[paired] & acc_f[partner[paired]]
             hn_f[paired] = np.minimum(hn_f[paired], hn_f[partner[paired]])
             acc = acc_l[idx]
+            self.stats["iterations"] += 1
+            self.stats["accepted"] += int(acc.sum())
+            self.stats["rejected"] += int((~acc).sum())
             fr.h[idx] = hn_f[idx]
             stalled = idx[~acc & (hn_f[idx] < h_min)]
             if len(stalled):
@@ -463,7 +526,10 @@ class Tracer:
             fr.prev_t[a_idx] = fr.t[a_idx]
             fr.prev_s[a_idx] = fr.s[a_idx]
             fr.prev_chart[a_idx] = fr.chart[a_idx]
+            fr.prev_r[a_idx] = fr.r[a_idx]
+            fr.r[a_idx] = f1.r[sel]
             fr.h_used[a_idx] = h[sel]
+            fr.knot[a_idx] = clipped[sel]
             fr.y[a_idx] = y1[sel]
             fr.d[a_idx] = f1.d[sel]
             fr.t[a_idx] = f1.t[sel]
@@ -506,47 +572,51 @@ class Tracer:
 
     # -- boundary
     def _locate_boundary(self, fr: _Front, ids: np.ndarray) -> None:
-        """Re-solve the last step of fronts `ids` so that it ends exactly on the domain boundary."""
+        """Re-solve the last step of fronts `ids` so that it ends exactly on the domain boundary.
+
+        The step length sigma to the first bound crossed is estimated on the cubic Hermite of the
+        step (no evaluations), refined by one Newton correction on a real RK step from the step's
+        start, and the end point's crossed coordinate is then set to the bound exactly.
+        """
         dom = self.surface.domain
         lo = np.array([dom.u0, dom.v0])
         hi = np.array([dom.u1, dom.v1])
         y0, d0, t0 = fr.prev_y[ids], fr.prev_d[ids], fr.prev_t[ids]
         ch, sg = fr.prev_chart[ids], fr.sgn[ids]
-        y1 = fr.y[ids]
+        y1, d1 = fr.y[ids], fr.d[ids]
         h = fr.h_used[ids]
-        best = np.full(len(ids), np.inf)
-        best_coord = np.zeros(len(ids), dtype=int)
-        best_bound = np.zeros(len(ids))
+        n = len(ids)
+        best = np.full(n, np.inf)
+        coord = np.zeros(n, dtype=int)
+        bound = np.zeros(n)
         for c in (0, 1):
             if self.surface.periodic[c]:
                 continue
-            bound = np.where(y1[:, c] < lo[c], lo[c], np.where(y1[:, c] > hi[c], hi[c], np.nan))
-            m = np.isfinite(bound)
+            b = np.where(y1[:, c] < lo[c], lo[c], np.where(y1[:, c] > hi[c], hi[c], np.nan))
+            m = np.isfinite(b)
             if not m.any():
                 continue
-            denom = y1[m, c] - y0[m, c]
-            frac = np.clip((bound[m] - y0[m, c]) / np.where(denom == 0, 1.0, denom), 0.0, 1.0)
-            sigma = frac * h[m]
-            for _ in range(self.tol.newton_iterations):
-                yy, ff, _, _ = self._step(ch[m], y0[m], d0[m], t0[m], sg[m], sigma)
-                slope = ff.d[:, c]
-                g = yy[:, c] - bound[m]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    corr = np.where(np.abs(slope) > 1e-300, g / slope, 0.0)
-                sigma = np.clip(sigma - corr, 0.0, h[m])
-            better = sigma < best[m]
+            th = _hermite_root(y0[m, c], d0[m, c] * h[m], y1[m, c], d1[m, c] * h[m], b[m])
+            sig = th * h[m]
+            better = sig < best[m]
             mi = np.flatnonzero(m)[better]
-            best[mi] = sigma[better]
-            best_coord[mi] = c
-            best_bound[mi] = bound[m][better]
+            best[mi], coord[mi], bound[mi] = sig[better], c, b[m][better]
         best = np.where(np.isfinite(best), best, h)
-        yy, ff, _, _ = self._step(ch, y0, d0, t0, sg, best)
-        yy[np.arange(len(ids)), best_coord] = best_bound
-        yy = np.clip(yy, lo, hi)
-        fr.y[ids] = yy
-        ff2 = field(self.atlas, ch, yy, sg, t0)
-        fr.d[ids] = ff2.d
-        fr.t[ids] = ff2.t
+        rows = np.arange(n)
+        for _ in range(2):
+            yy, ff, _, _ = self._step(ch, y0, d0, t0, sg, best)
+            slope = ff.d[rows, coord]
+            g = yy[rows, coord] - bound
+            with np.errstate(divide="ignore", invalid="ignore"):
+                corr = np.where(np.abs(slope) > 1e-300, g / slope, 0.0)
+            if np.all(np.abs(corr) <= 1e-12 * self.diag):
+                break
+            best = np.clip(best - corr, 0.0, h)
+        yy[rows, coord] = bound
+        fr.y[ids] = np.clip(yy, lo, hi)
+        fr.d[ids] = ff.d
+        fr.t[ids] = ff.t
+        fr.r[ids] = ff.r
         fr.s[ids] = fr.prev_s[ids] + best
 
     # -- loops
@@ -554,9 +624,7 @@ class Tracer:
         """Eq. 2 on the pairs (fwd, fwd + 1) that both took a lock step; close those that meet."""
         bwd = fwd + 1
         pair = fwd // 2
-        both = np.concatenate([fwd, bwd])
-        xyz = self.atlas.points(fr.chart[both], fr.y[both])
-        pf, pb = xyz[:len(fwd)], xyz[len(fwd):]
+        pf, pb = fr.r[fwd], fr.r[bwd]
         dist = np.linalg.norm(pf - pb, axis=1)
         dhist[pair, :2] = dhist[pair, 1:]
         dhist[pair, 2] = dist
@@ -570,26 +638,27 @@ class Tracer:
         if not meet.any():
             return
         f, b = fwd[meet], bwd[meet]
-        # back to d_0: undo the last lock step of both fronts (and its records)
+        # back to d_0: undo the last lock step of both fronts (its records are not written yet:
+        # recording follows this check)
         for ids in (f, b):
             fr.y[ids], fr.d[ids], fr.t[ids] = fr.prev_y[ids], fr.prev_d[ids], fr.prev_t[ids]
-            fr.s[ids], fr.chart[ids] = fr.prev_s[ids], fr.prev_chart[ids]
-        # the records of the undone step have not been written yet (recording follows this check)
-        # march both by half the along-curve offset, refined by Newton
-        y0f, d0f, t0f, cf = fr.y[f].copy(), fr.d[f].copy(), fr.t[f].copy(), fr.chart[f].copy()
-        y0b, d0b, t0b, cb = fr.y[b].copy(), fr.d[b].copy(), fr.t[b].copy(), fr.chart[b].copy()
-        both = np.concatenate([f, b])
-        xyz = self.atlas.points(fr.chart[both], fr.y[both])
+            fr.s[ids], fr.chart[ids], fr.r[ids] = fr.prev_s[ids], fr.prev_chart[ids], fr.prev_r[ids]
+        # march both by half their along-curve offset, refined once by Newton (one RK step each
+        # of both fronts per iteration, in one call)
         m = len(f)
-        sigma = 0.5 * _dot3(xyz[m:] - xyz[:m], t0f)
-        for _ in range(self.tol.newton_iterations):
-            yf, ff, _, _ = self._step(cf, y0f, d0f, t0f, fr.sgn[f], sigma)
-            yb, fb, _, _ = self._step(cb, y0b, d0b, t0b, fr.sgn[b], sigma)
-            sigma = sigma + 0.5 * _dot3(fb.r - ff.r, ff.t)
-        yf, ff, _, _ = self._step(cf, y0f, d0f, t0f, fr.sgn[f], sigma)
-        yb, fb, _, _ = self._step(cb, y0b, d0b, t0b, fr.sgn[b], sigma)
-        fr.y[f], fr.d[f], fr.t[f], fr.s[f] = yf, ff.d, ff.t, fr.s[f] + sigma
-        fr.y[b], fr.d[b], fr.t[b], fr.s[b] = yb, fb.d, fb.t, fr.s[b] + sigma
+        both = np.concatenate([f, b])
+        y0, d0, t0 = fr.y[both].copy(), fr.d[both].copy(), fr.t[both].copy()
+        c0, sg = fr.chart[both].copy(), fr.sgn[both]
+        sigma = 0.5 * _dot3(fr.r[b] - fr.r[f], fr.t[f])
+        for k in range(2):
+            yy, ff, _, _ = self._step(c0, y0, d0, t0, sg, np.concatenate([sigma, sigma]))
+            if k == 0:
+                sigma = sigma + 0.5 * _dot3(ff.r[m:] - ff.r[:m], ff.t[:m])
+        yf, yb = yy[:m], yy[m:]
+        fr.y[both], fr.d[both], fr.t[both], fr.r[both] = yy, ff.d, ff.t, ff.r
+        fr.s[both] = fr.s[both] + np.concatenate([sigma, sigma])
+        cf, cb = c0[:m], c0[m:]
+        fb_r = ff.r[m:]
         fr.end[f] = _CLOSED
         fr.end[b] = _CLOSED
         # a closing point behind d_0's points replaces them (the polyline must not turn back)
@@ -602,7 +671,7 @@ class Tracer:
         if other.any():
             for c in np.unique(cf[other]):
                 mm = other & (cf == c)
-                yb_in_f[mm] = self.atlas.to_chart(int(c), fb.r[mm])
+                yb_in_f[mm] = self.atlas.to_chart(int(c), fb_r[mm])
         for j in range(m):
             c = int(cf[j])
             gap = self.atlas.wrap_delta(c, yf[j] - yb_in_f[j])
@@ -630,14 +699,14 @@ class Tracer:
 
     # -- output
     def _assemble(self, fr: _Front, seeds, families, closing) -> list[Line]:
-        ids, index, s, y, d, chart, t = (np.concatenate([r[k] for r in self._records]) for k in range(7))
+        ids, index, s, y, d, chart, t, kn = (np.concatenate([r[k] for r in self._records]) for k in range(8))
         order = np.lexsort((np.arange(len(ids)), index, ids))
-        ids, index, s, y, d, chart, t = (a[order] for a in (ids, index, s, y, d, chart, t))
+        ids, index, s, y, d, chart, t, kn = (a[order] for a in (ids, index, s, y, d, chart, t, kn))
         # keep the last record written for each (front, index) and only indices below the count
         last = np.ones(len(ids), bool)
         last[:-1] = (ids[1:] != ids[:-1]) | (index[1:] != index[:-1])
         keep = last & (index < fr.count[ids])
-        ids, s, y, d, chart, t = ids[keep], s[keep], y[keep], d[keep], chart[keep], t[keep]
+        ids, s, y, d, chart, t, kn = (a[keep] for a in (ids, s, y, d, chart, t, kn))
         bounds = np.searchsorted(ids, np.arange(2 * len(seeds) + 1))
         sample = self.tol.sample_step * self.diag
         lines = []
@@ -645,7 +714,7 @@ class Tracer:
             parts = []
             for k in (2 * i, 2 * i + 1):
                 a, b = bounds[k], bounds[k + 1]
-                parts.append(_densify(s[a:b], y[a:b], d[a:b], chart[a:b], t[a:b], sample,
+                parts.append(_densify(s[a:b], y[a:b], d[a:b], chart[a:b], t[a:b], kn[a:b], sample,
                                       self.tol.sample_turn))
             (sf, yf, cf), (sb, yb, cb) = parts
             closed = i in closing
@@ -661,9 +730,6 @@ class Tracer:
                 xyz[-1] = xyz[0]
                 uv[-1] = uv[0]
             ends = ("closed", "closed") if closed else (END_NAMES[fr.end[2 * i + 1]], END_NAMES[fr.end[2 * i]])
-            for k, end in ((0, ends[0]), (-1, ends[1])):
-                if end == "umbilic" and not self._near_umbilic(xyz[k:k + 1] if k == 0 else xyz[-1:])[0]:
-                    self._add_umbilic(uv[k], xyz[k])
             lines.append(Line(family=families[i], closed=closed, uv=uv, xyz=xyz, ends=ends,
                               seed=(float(seeds[i, 0]), float(seeds[i, 1])),
                               chart=c_all if self.atlas.multi else None))
@@ -693,13 +759,28 @@ class Tracer:
         return y
 
 
-def _densify(s, y, d, chart, t, step, turn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hermite_root(y0, m0, y1, m1, target) -> np.ndarray:
+    """theta in [0, 1] where the cubic Hermite through (y0, slope m0) and (y1, slope m1) (slopes
+    per unit theta) reaches `target`, by Newton from the linear estimate; arrays (n,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        th = np.clip(np.where(y1 != y0, (target - y0) / (y1 - y0), 1.0), 0.0, 1.0)
+    for _ in range(8):
+        t2, t3 = th * th, th * th * th
+        p = (2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + th) * m0 + (-2 * t3 + 3 * t2) * y1 + (t3 - t2) * m1
+        dp = (6 * t2 - 6 * th) * y0 + (3 * t2 - 4 * th + 1) * m0 + (-6 * t2 + 6 * th) * y1 + (3 * t2 - 2 * th) * m1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            th = np.clip(np.where(np.abs(dp) > 1e-300, th - (p - target) / dp, th), 0.0, 1.0)
+    return th
+
+
+def _densify(s, y, d, chart, t, knot, step, turn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Samples (s, y, chart) of one front: its step points plus interpolated points in between,
     so that no gap in s exceeds `step` and no segment turns the tangent t (n, 3) by more than
     `turn` (rad); duplicate points of chart switches are dropped.
 
     Between two step points the interpolant is the quintic matching y and y' = d at both ends
-    and at the neighbouring step point (the previous one, else the next one, in the same chart):
+    and at the neighbouring step point (the previous one, else the next one, in the same chart
+    and not across a knot line, where spline solutions are only C2, `knot` (n,) bool):
     sixth-order accurate from data the integrator has anyway, where a cubic Hermite would lose
     two orders to the long steps of DP5. Without such a neighbour it is the cubic Hermite.
     """
@@ -719,9 +800,9 @@ def _densify(s, y, d, chart, t, step, turn) -> tuple[np.ndarray, np.ndarray, np.
         return s[keep_pt], y[keep_pt], chart[keep_pt]
     # extra node per segment i (points i, i+1): i-1 if usable, else i+2, else none
     prev_ok = np.zeros(len(ds), bool)
-    prev_ok[1:] = seg[:-1]
+    prev_ok[1:] = seg[:-1] & ~knot[1:-1]        # never interpolate across a knot line
     next_ok = np.zeros(len(ds), bool)
-    next_ok[:-1] = seg[1:]
+    next_ok[:-1] = seg[1:] & ~knot[1:-1]
     extra = np.where(prev_ok, np.arange(len(ds)) - 1, np.where(next_ok, np.arange(len(ds)) + 2, -1))
     coef = _segment_polynomials(s, y, d, need, extra[need])     # (k, 6, 2) in x = (s - s_i)/ds_i
     cnt = inner[need]
@@ -780,13 +861,13 @@ def trace_lines(surface: Surface, seeds_uv, family, *, tolerance: float = 1e-9,
 
 @dataclass(frozen=True)
 class SeedingRules:
-    """Section 3.3's choices that the paper leaves open (see `build_net`)."""
-    min_crossing_angle: float = 30.0  # deg (cell-scaled parameters): a probe seeds only lines crossing it steeper
+    """Section 3.3's choices that the paper leaves open (see `build_net`); angles on the surface."""
+    min_crossing_angle: float = 30.0  # deg: a probe seeds a line only where it crosses the probe steeper
     family_angle: float = 30.0        # deg: rows (columns) seed a family only if its area-weighted mean
                                       # angle to them is >= this (it crosses them rather than runs along)
-    umbilic_clearance: float = 0.02   # cells: automatic lines must keep this far from umbilics
-    probe_order: str = "bisection"    # "bisection": middle probe first, then quarters...; "ascending": the paper's
-    occupied_margin: float = 1e-3     # cells: a crossing this close to an interval's end does not occupy it
+    umbilic_clearance: float = 0.02   # cells (mean 3D cell size): automatic lines keep this far from umbilics
+    probe_order: str = "bisection"    # ties of probe rank: "bisection" (middle first) or "ascending"
+    seed_room: float = 0.75           # cells: a seed keeps this far from the crossings of its family
 
 
 RULES = SeedingRules()
@@ -844,12 +925,9 @@ class _Seeder:
         self.rows = [_Probe(0, j, float(rows_t[j]), self.M, per[0]) for j in order(len(rows_t))]
         self.cols = [_Probe(1, i, float(cols_s[i]), self.N, per[1]) for i in order(len(cols_s))]
         self.lines: list[Line] = []
-        self.unit: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}     # unit uv of lines
         self.cross: dict[tuple[str, int, int], list[np.ndarray]] = {}          # (fam, kind, index) -> cells
         self.traced = 0
         self.cell_mm = self._cell_sizes()
-        self.log: list[tuple] = []
-        self.level_no = 0
 
     # -- geometry in unit coordinates
     def _unit(self, line: Line) -> np.ndarray:
@@ -877,16 +955,6 @@ class _Seeder:
             return np.mod(x * probe.cells - 0.5, probe.cells)
         return x * probe.cells
 
-    def _occupied(self, x: np.ndarray, probe: _Probe, a: int, b: int) -> bool:
-        """Does any crossing x (cells) lie strictly inside the interval (a, b) of node indices?"""
-        if len(x) == 0:
-            return False
-        eps = self.rules.occupied_margin
-        if probe.periodic:
-            rel = np.mod(x - a, probe.cells)
-            return bool(np.any((rel > eps) & (rel < (b - a) - eps)))
-        return bool(np.any((x > a + eps) & (x < b - eps)))
-
     def _crossings_of(self, fam: str, probe: _Probe) -> np.ndarray:
         parts = self.cross.get((fam, probe.kind, probe.index))
         return np.concatenate(parts) if parts else np.empty(0)
@@ -894,7 +962,6 @@ class _Seeder:
     def _register(self, line: Line) -> None:
         P = self._unit(line)
         self.lines.append(line)
-        self.unit[line.family].append(P)
         for probe in self.rows + self.cols:
             x = self._crossings(P, probe)
             if len(x):
@@ -913,14 +980,16 @@ class _Seeder:
         return np.array([np.sum(w * su[ok]) * self.dom.width / self.M,
                          np.sum(w * sv[ok]) * self.dom.height / self.N])
 
-    def _near(self, fam: str, xyz: np.ndarray, radius: np.ndarray, extra: list[np.ndarray] = ()) -> np.ndarray:
-        """(n,) True where a line of the family (or one of `extra` (k, 3) polylines) passes
-        within `radius` (n,) mm of the points xyz (n, 3)."""
-        from scipy.spatial import cKDTree
-        data = [ln.xyz for ln in self.lines if ln.family == fam] + list(extra)
+    def _near(self, fam: str, xyz: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """(n,) True where a line of the family passes within `radius` (n,) mm of xyz (n, 3)."""
+        data = [ln.xyz for ln in self.lines if ln.family == fam]
         if not data:
             return np.zeros(len(xyz), bool)
-        dist, _ = cKDTree(np.concatenate(data)).query(xyz, k=1)
+        pts = np.concatenate(data)
+        if len(xyz) == 1:
+            return np.array([np.min(np.sum((pts - xyz[0]) ** 2, axis=1)) < radius[0] ** 2])
+        from scipy.spatial import cKDTree
+        dist, _ = cKDTree(pts).query(xyz, k=1)
         return dist < radius
 
     # -- the levels
@@ -928,113 +997,145 @@ class _Seeder:
         x = _nodes(probe.cells, probe.periodic)[node % probe.cells if probe.periodic else node]
         return (x, probe.pos) if probe.kind == 0 else (probe.pos, x)
 
-    @staticmethod
-    def _middle(probe: _Probe, a: int, b: int) -> int:
-        """Middle node of (a, b); for open probes an odd length rounds towards the probe's centre."""
-        if (b - a) % 2 == 0 or probe.periodic:
-            return (a + b) // 2
-        lo = (a + b) // 2
-        return lo + 1 if (lo + 0.5) < probe.cells / 2 else lo
+    def _crossing_angles(self, y: np.ndarray, fam: str, kinds: np.ndarray):
+        """Angle (deg, 0..90) on the surface between the family's direction at (n, 2) parameters
+        y and the probe direction there (r_u for rows, kind 0; r_v for columns, kind 1), and the
+        3D speeds |r_u|, |r_v| and area element; NaN where the chart is singular."""
+        sgn = np.full(len(y), float(self.tracer.labels[fam]))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = field(self.tracer.atlas, np.zeros(len(y), int), y, sgn, None)
+            su, sv = np.linalg.norm(f.ru, axis=1), np.linalg.norm(f.rv, axis=1)
+            along = np.where(kinds == 0, _dot3(f.t, f.ru) / su, _dot3(f.t, f.rv) / sv)
+            ang = np.degrees(np.arccos(np.clip(np.abs(along), 0.0, 1.0)))
+            area = np.linalg.norm(np.cross(f.ru, f.rv), axis=1)
+        return ang, su, sv, area
 
     def family_angles(self, n: int = 40) -> dict[str, tuple[float, float]]:
-        """{family: (mean angle to rows, mean angle to columns)} in degrees, area-weighted over a
-        uniform n x n grid, directions in cell-scaled unit coordinates."""
+        """{family: (mean angle to rows, mean angle to columns)} in degrees on the surface,
+        area-weighted over a uniform n x n parameter grid."""
         uu, vv = self.surface.grid(n, n)
         y = np.stack([uu.ravel(), vv.ravel()], -1)
         out = {}
         for fam in FAMILIES:
-            sgn = np.full(len(y), float(self.tracer.labels[fam]))
-            with np.errstate(invalid="ignore", divide="ignore"):
-                f = field(self.tracer.atlas, np.zeros(len(y), int), y, sgn, None)
-                area = np.linalg.norm(np.cross(f.ru, f.rv), axis=1)
-            du = np.abs(f.d[:, 0] / self.dom.width * self.M)
-            dv = np.abs(f.d[:, 1] / self.dom.height * self.N)
-            ang = np.degrees(np.arctan2(dv, du))
-            ok = np.isfinite(ang) & np.isfinite(area)
-            w = area[ok] / area[ok].sum()
-            row_angle = float(np.sum(w * ang[ok]))
-            out[fam] = (row_angle, 90.0 - row_angle)
+            means = []
+            for kind in (0, 1):
+                ang, _, _, area = self._crossing_angles(y, fam, np.full(len(y), kind))
+                ok = np.isfinite(ang) & np.isfinite(area)
+                means.append(float(np.sum(area[ok] * ang[ok]) / max(area[ok].sum(), 1e-300)))
+            out[fam] = (means[0], means[1])
         return out
 
     def probe_angles(self, probes: list[_Probe], fam: str, n: int = 64) -> np.ndarray:
-        """Mean angle (deg, 3D-length weighted) at which the family crosses each probe."""
-        x = (np.arange(n) + 0.5) / n
-        out = np.zeros(len(probes))
+        """Mean angle (deg, weighted by 3D length along the probe) at which the family crosses
+        each probe (all probes of one kind)."""
         if not probes:
-            return out
+            return np.zeros(0)
+        x = (np.arange(n) + 0.5) / n
         pts = np.concatenate([np.stack([x, np.full(n, p.pos)] if p.kind == 0 else [np.full(n, p.pos), x], -1)
                               for p in probes])
         u, v = self.dom.from_unit(pts[:, 0], pts[:, 1])
-        y = np.stack([u, v], -1)
-        sgn = np.full(len(y), float(self.tracer.labels[fam]))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            f = field(self.tracer.atlas, np.zeros(len(y), int), y, sgn, None)
-        du = np.abs(f.d[:, 0] / self.dom.width * self.M)
-        dv = np.abs(f.d[:, 1] / self.dom.height * self.N)
         kind = probes[0].kind
-        along, across = (du, dv) if kind == 0 else (dv, du)
-        ang = np.degrees(np.arctan2(across, along)).reshape(len(probes), n)
-        speed = np.linalg.norm(f.ru if kind == 0 else f.rv, axis=1).reshape(len(probes), n)
+        ang, su, sv, _ = self._crossing_angles(np.stack([u, v], -1), fam, np.full(len(u), kind))
+        ang = ang.reshape(len(probes), n)
+        speed = (su if kind == 0 else sv).reshape(len(probes), n)
         ok = np.isfinite(ang) & np.isfinite(speed)
         w = np.where(ok, speed, 0.0)
         return np.sum(np.where(ok, ang, 0.0) * w, axis=1) / np.maximum(w.sum(axis=1), 1e-300)
 
     def run(self, console=None) -> list[Line]:
+        """Rows, then columns; per family the probes it crosses most steeply come first."""
         angles = self.family_angles()
+        phases = []
         for kind, probes in ((0, self.rows), (1, self.cols)):
             fams = [f for f in FAMILIES if angles[f][kind] >= self.rules.family_angle]
             lead, rest = [], []
             for fam in fams:
-                # probes the family crosses most steeply first (ties: bisection order); the first
-                # (lead) probe is bisected on its own, the others then together, level by level
                 rank = np.round(self.probe_angles(probes, fam))
-                order = np.argsort(-rank, kind="stable")
-                lead.append((probes[order[0]], fam, "root"))
-                rest += [(probes[k], fam, "root") for k in order[1:]]
-            for level in (lead, rest):
-                self.level_no = 0
-                while level:
-                    level = self._level(level)
-                    self.level_no += 1
+                order = np.argsort(-rank, kind="stable")      # ties: bisection order
+                lead.append((probes[order[0]], fam))
+                rest += [(probes[k], fam) for k in order[1:]]
+            phases += [lead, rest]
+        steps = console.bar(phases, desc="net", unit="phase") if console is not None else phases
+        for phase in steps:
+            if phase:
+                self._phase(phase)
         return self.lines
 
-    def _level(self, level: list) -> list:
-        """Seed every interval of one bisection level that no line of its family crosses."""
-        cand, nxt = [], []
-        for probe, fam, iv in level:
-            K = probe.cells
-            if iv == "root":
-                if probe.periodic:
-                    m = K // 2
-                    occupied = len(self._crossings_of(fam, probe)) > 0
-                    cand.append((probe, fam, m, None, occupied))
-                    nxt.append((probe, fam, (m, m + K)))
-                    continue
-                iv = (0, K)
-            a, b = iv
-            if b - a < 2:
-                continue
-            m = self._middle(probe, a, b)
-            occupied = self._occupied(self._crossings_of(fam, probe), probe, a, b)
-            cand.append((probe, fam, m, (a, b), occupied))
-            for half in ((a, m), (m, b)):
-                if half[1] - half[0] >= 2:
-                    nxt.append((probe, fam, half))
-        cand = [c for c in cand if not c[4]]
+    # -- one phase: trace every seed the bisection might use, then replay the bisection
+    def _gaps(self, probe: _Probe, x: np.ndarray) -> list[tuple[float, float]]:
+        """Free intervals (cells) of a probe between consecutive crossings x (and its ends)."""
+        K = probe.cells
+        x = np.sort(x)
+        if probe.periodic:
+            if len(x) == 0:
+                return []
+            return [(float(x[i]), float(x[i + 1] if i + 1 < len(x) else x[0] + K)) for i in range(len(x))]
+        ends = np.concatenate([[0.0], x[(x > 0) & (x < K)], [float(K)]])
+        return list(zip(ends[:-1].tolist(), ends[1:].tolist()))
+
+    def _next_seed(self, probe: _Probe, fam: str, blocked: set) -> int | None:
+        """Section 3.3's bisection on the free intervals: the middle node of the longest free
+        interval that has one (a node at least `seed_room` cells from both of its ends).
+
+        An empty periodic probe is seeded at node K // 2 and an empty open probe at its middle,
+        as in the paper; the halves are then bisected in turn, longest first.
+        """
+        K = probe.cells
+        x = self._crossings_of(fam, probe)
+        room = self.rules.seed_room
+        if probe.periodic and len(x) == 0:
+            m = K // 2
+            return None if m in blocked else m
+        gaps = sorted(self._gaps(probe, x), key=lambda g: (-(g[1] - g[0]), g[0]))
+        for a, b in gaps:
+            if b - a < 2 * room:
+                break
+            lo, hi = int(np.ceil(a + room - 1e-9)), int(np.floor(b - room + 1e-9))
+            if probe.periodic:
+                nodes = np.arange(lo, hi + 1)
+                ok = [n % K for n in nodes if n % K not in blocked]
+                mid = 0.5 * (a + b)
+                best = sorted(ok, key=lambda n: (abs(((n - mid + K / 2) % K) - K / 2), n))
+            else:
+                nodes = [n for n in range(max(lo, 1), min(hi, K - 1) + 1) if n not in blocked]
+                mid = 0.5 * (a + b)
+                # ties (odd intervals) round towards the probe's centre, keeping symmetric nets symmetric
+                best = sorted(nodes, key=lambda n: (abs(n - mid), abs(n - K / 2)))
+            if best:
+                return int(best[0])
+        return None
+
+    def _candidate_nodes(self, probe: _Probe, fam: str) -> list[int]:
+        """Nodes the bisection could still seed: at least `seed_room` cells from every crossing."""
+        K = probe.cells
+        x = self._crossings_of(fam, probe)
+        nodes = np.arange(K) if probe.periodic else np.arange(1, K)
+        if probe.periodic and len(x) == 0:
+            return [K // 2] + [int(n) for n in nodes if n != K // 2]
+        if len(x) == 0:
+            return [int(n) for n in nodes]
+        d = np.abs(nodes[:, None] - x[None, :])
+        if probe.periodic:
+            d = np.minimum(d, K - d)
+        return [int(n) for n in nodes[d.min(axis=1) >= self.rules.seed_room - 1e-9]]
+
+    def _phase(self, pairs: list[tuple[_Probe, str]]) -> None:
+        # 1. candidate seeds: nodes that pass the necessary conditions under the current lines
+        cand = [(probe, fam, m) for probe, fam in pairs for m in self._candidate_nodes(probe, fam)]
         if not cand:
-            return nxt
-        seeds_unit = np.array([self._seed_point(p, m) for p, _, m, _, _ in cand])
+            return
+        seeds_unit = np.array([self._seed_point(p, m) for p, _, m in cand])
         fams = [c[1] for c in cand]
         u, v = self.dom.from_unit(seeds_unit[:, 0], seeds_unit[:, 1])
         seeds = np.stack([u, v], -1)
         seeds_xyz = self.surface.points(u, v)
-        radius = self.min_interval * self.cell_mm[np.array([c[0].kind for c in cand])]
+        kinds = np.array([c[0].kind for c in cand])
+        radius = self.min_interval * self.cell_mm[kinds]
         keep = np.ones(len(cand), bool)
         for fam in FAMILIES:
             sel = np.array([f == fam for f in fams])
             if sel.any():
                 keep[sel] &= ~self._near(fam, seeds_xyz[sel], radius[sel])
-        # the angle rule and bad seeds (umbilics)
         sgn = np.array([self.tracer.labels[f] for f in fams], dtype=float)
         keep &= self._steep(seeds, sgn, [c[0] for c in cand])
         idx = np.flatnonzero(keep)
@@ -1044,38 +1145,29 @@ class _Seeder:
                 keep[idx[list(bad)]] = False
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
-            return nxt
+            return
+        # 2. one vectorised trace of all of them
         lines = self.tracer.trace(seeds[idx], [fams[i] for i in idx], check=False)
         self.traced += len(idx)
-        # accept in priority order; a candidate loses to lines accepted before it in this batch
-        batch: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}
-        batch_xyz: dict[str, list[np.ndarray]] = {f: [] for f in FAMILIES}
+        traced = {}
         for j, line in zip(idx, lines):
-            probe, fam, m, iv, _ = cand[j]
-            if not self._line_ok(line, probe):
-                continue
-            if batch[fam]:
-                if self._near(fam, seeds_xyz[j:j + 1], radius[j:j + 1], batch_xyz[fam])[0]:
+            probe, fam, m = cand[j]
+            traced[(probe.kind, probe.index, fam, m)] = (line, seeds_xyz[j], radius[j])
+        # 3. the bisection of section 3.3, probe by probe, replayed on the traced lines
+        for probe, fam in pairs:
+            blocked: set = set()
+            while True:
+                m = self._next_seed(probe, fam, blocked)
+                if m is None:
+                    break
+                blocked.add(m)
+                item = traced.pop((probe.kind, probe.index, fam, m), None)
+                if item is None:
                     continue
-                if iv is not None:
-                    x = np.concatenate([self._crossings(P, probe) for P in batch[fam]])
-                    if self._occupied(x, probe, *iv):
-                        continue
-                elif any(len(self._crossings(P, probe)) for P in batch[fam]):
+                line, xyz, rad = item
+                if self._near(fam, xyz[None], np.array([rad]))[0] or not self._line_ok(line, probe):
                     continue
-            self._register(line)
-            self.log.append((fam, probe.kind, probe.index, iv, m, self.level_no))
-            batch[fam].append(self.unit[fam][-1])
-            batch_xyz[fam].append(line.xyz)
-        return nxt
-
-    def _cell_delta(self, d: np.ndarray) -> np.ndarray:
-        """Unit-coordinate differences (n, 2), seam-aware, scaled to cells (x M, x N)."""
-        d = d.copy()
-        for k in (0, 1):
-            if self.per[k]:
-                d[:, k] -= np.round(d[:, k])
-        return d * np.array([self.M, self.N])
+                self._register(line)
 
     def _line_ok(self, line: Line, probe: _Probe) -> bool:
         """A line that passes closer than `umbilic_clearance` cells to an umbilic hugs the line
@@ -1087,41 +1179,54 @@ class _Seeder:
         return bool(dist >= self.rules.umbilic_clearance * self.cell_mm[probe.kind])
 
     def _steep(self, seeds: np.ndarray, sgn: np.ndarray, probes: list[_Probe]) -> np.ndarray:
-        """The angle rule: the line's direction crosses the probe at >= min_crossing_angle."""
-        f = field(self.tracer.atlas, np.zeros(len(seeds), int),
-                  seeds, sgn, None)
-        du = f.d[:, 0] / self.dom.width * self.M
-        dv = f.d[:, 1] / self.dom.height * self.N
-        kind = np.array([p.kind for p in probes])
-        along = np.where(kind == 0, np.abs(du), np.abs(dv))
-        across = np.where(kind == 0, np.abs(dv), np.abs(du))
-        ang = np.degrees(np.arctan2(across, along))
-        return ~(ang < self.rules.min_crossing_angle)
+        """The angle rule: the family crosses the seed's probe at >= min_crossing_angle (on the
+        surface) at the seed."""
+        kinds = np.array([p.kind for p in probes])
+        out = np.zeros(len(seeds), bool)
+        for fam in FAMILIES:
+            sel = sgn == self.tracer.labels[fam]
+            if sel.any():
+                ang, _, _, _ = self._crossing_angles(seeds[sel], fam, kinds[sel])
+                out[sel] = ~(ang < self.rules.min_crossing_angle)
+        return out
 
 
 def build_net(surface: Surface, net_cfg, console=None, *, tracer: Tracer | None = None,
               rules: SeedingRules = RULES) -> Net:
     """The evenly spaced orthogonal net of section 3.3, edited by net.add / net.delete (3.4).
 
-    Seeding, in unit coordinates of the domain, with M = net.cols cells along u and N = net.rows
-    cells along v: the grid nodes are s_i = i/M (open u; i = 0 and M are the boundary) or
-    (i + 1/2)/M (periodic u), likewise t_j with N. Rows are the node lines t = t_j inside the
-    domain, columns s = s_i. Row by row, for each family, the row's node range is bisected
-    recursively (the paper's Fig. 3): an interval of >= 2 cells that no line of the family
-    crosses gets a seed at its middle node, and both halves are examined at the next level
-    (until they are one cell long). Then the same column by column. So along a probe, lines of
-    one family are at least one cell apart, and M (N) is the number of cells between them.
+    Grid, in unit coordinates of the domain, with M = net.cols cells along u and N = net.rows
+    cells along v: nodes s_i = i/M (open u; i = 0 and M are the boundary) or (i + 1/2)/M (periodic
+    u, so no node sits on the seam or a symmetry plane through it), likewise t_j with N. Rows are
+    the node lines t = t_j inside the domain (cells along them: 1/M), columns s = s_i (1/N).
+
+    Bisection (the paper's Fig. 3), per family and probe: the first seed goes to the middle node
+    of an empty probe; then, repeatedly, the free interval of the probe between neighbouring
+    crossings of that family's lines (or the probe's ends), longest first, gets a seed at its
+    middle node, provided the node keeps `seed_room` (3/4) cells from both ends, until no free
+    interval has room. Rows first (the paper's row by row), then columns. Along a probe, lines of a
+    family are therefore about one to two cells apart: M (N) is roughly the number of lines of
+    the family that crosses the rows (columns).
 
     Choices the paper leaves open (`SeedingRules`):
-    - a probe only seeds a family where it crosses the probe at >= 30 deg (in cell-scaled
-      parameters): lines running along a row are left to the columns, which cross them;
-    - a seed closer than `net.min_interval` (unit square distance, seam-aware) to a line of its
-      family is skipped (lines that coincide with a probe, e.g. the cyclide's circles);
-    - seeds on or next to umbilics are skipped;
-    - all seeds of one bisection level, over every row (or column) and both families, are traced
-      in one vectorised batch, then accepted in priority order (probe order, then position),
-      each candidate dropped if a line accepted before it crosses its interval or runs within
-      min_interval of its seed; probes are taken middle first ("bisection" order).
+    - paper: "intervals become sufficiently small"; here the free intervals between crossings
+      are bisected (not fixed dyadic intervals, which leave holes next to off-grid crossings);
+    - rows (columns) seed only a family that crosses them at >= 30 deg on average, and only where
+      it crosses at >= 30 deg at the seed: lines running along a row are left to the columns;
+    - probes are visited, per family, in order of how steeply the family crosses them (the
+      most transversal probe first; ties middle first);
+    - net.min_interval (in cells of mean 3D size, default 0.5): a seed closer than that to a
+      line of its family is skipped (lines along a probe, lines that do not cross a probe near
+      the seed, crowding where parameter lines converge, e.g. near an ellipsoid's poles);
+    - seeds on umbilics are skipped, and lines passing closer than `umbilic_clearance` cells to
+      one are dropped (they hug the line through the umbilic: sliver patches);
+    - speed: for the most transversal probe of each family, and then for all the other probes
+      together, every node that could still be seeded is traced in one vectorised batch; the
+      bisection is then replayed exactly, in the order above, on the traced lines.
+
+    net.add seeds are traced and added, net.delete points remove the nearest line of their
+    family (`pipeline.net.edit_net`). Umbilics: those of `find_umbilics` and where a line stopped
+    on low umbilicity. Progress (over four phases) goes to `console.bar` when given.
     """
     tracer = tracer or Tracer(surface, tolerance=net_cfg.tolerance)
     seeder = _Seeder(tracer, rows=net_cfg.rows, cols=net_cfg.cols,
@@ -1130,4 +1235,5 @@ def build_net(surface: Surface, net_cfg, console=None, *, tracer: Tracer | None 
     net = Net(tuple(lines), tracer.umbilics_uv, tracer.umbilics_xyz, surface.name)
     from .net import edit_net
     net = edit_net(net, surface, add=net_cfg.add, delete=net_cfg.delete, tracer=tracer)
-    return Net(net.lines, tracer.umbilics_uv, tracer.umbilics_xyz, surface.name)
+    uv, xyz = tracer.umbilics_of(net.lines)
+    return Net(net.lines, uv, xyz, surface.name)
