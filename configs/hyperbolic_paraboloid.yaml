@@ -8,5 +8,5 @@ net:
   cols: 7
 strips:
   mode: woven
-material: pet_0.35
+material: pet
 machine: grbl_laser

@@ -154,7 +154,9 @@ class UnfoldConfig(_Model):
 
 
 class StripsConfig(_Model):
+    """Section 5: two layers glued face to face (5.1) or a plain weave (5.2)."""
     mode: Literal["two_layer", "woven"] = "two_layer"
+    visible: Literal["max", "min"] = "max"     # the family on the outside (two_layer)
 
 
 class NestingConfig(_Model):
@@ -180,6 +182,24 @@ class JobConfig(_Model):
     nesting: NestingConfig = NestingConfig()
     machine: str = "graphtec_hpgl"
     output: OutputConfig = OutputConfig()
+
+    @field_validator("material")
+    @classmethod
+    def _known_material(cls, value: str, info: ValidationInfo) -> str:
+        from .materials import MaterialError, resolve_material
+        try:
+            return str(resolve_material(value, (info.context or {}).get("base_dir")))
+        except MaterialError as exc:
+            raise ValueError(str(exc).removeprefix(f"material {value!r}: ")) from None
+
+    @field_validator("machine")
+    @classmethod
+    def _known_machine(cls, value: str, info: ValidationInfo) -> str:
+        from machines.profiles import ProfileError, resolve_profile_path
+        try:
+            return str(resolve_profile_path(value, (info.context or {}).get("base_dir")))
+        except ProfileError as exc:
+            raise ValueError(str(exc).removeprefix("machine: ")) from None
 
     @property
     def fairing_enabled(self) -> bool:

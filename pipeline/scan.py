@@ -13,18 +13,28 @@ other scan modules):
 
 - `read_scan`: PLY / PCD (open3d), XYZ / PTS / TXT / CSV / ASC text (numpy), meshes (trimesh:
   the vertices; a coarse mesh is sampled on its faces).
-- `clean_scan`: drop non-finite points, then statistical outliers (open3d, on a spatially
-  sorted copy: sorting makes the neighbour search several times faster on unordered clouds).
+- `clean_scan`: drop non-finite points, then statistical outliers (open3d, two passes, on a
+  spatially sorted copy: sorting makes the neighbour search several times faster on unordered
+  clouds; the second pass catches what many outliers hid by inflating the spread).
 - `prepare_cad`: a fine tessellation carrying (u, v) per vertex, and an area-uniform sample of
   the exact surface with exact normals (the ICP target, and at the registration voxel, the
   FPFH target).
-- `localise`: global registration by FPFH features and RANSAC, then point-to-plane ICP with a
-  Tukey loss, coarse to fine. The RANSAC is ours (numpy, seeded): open3d's multi-threaded
-  RANSAC gives different poses from run to run even with `open3d.utility.random.seed`
-  (isl-org/Open3D issues 6169 and 7475), and the tests must be deterministic.
-- `signed_distances`: closest point on the tessellation (open3d RaycastingScene), then a
+- `localise`: a global step, then ICP coarse to fine. The global step scores candidate poses by
+  their fitness: the principal-axes frames (right for whole scans) and RANSAC over FPFH
+  matches at three scales. FPFH at a few voxels is a flat, useless histogram on a smooth
+  freeform sheet, so the scales reach a third of the object. The RANSAC is ours (numpy,
+  seeded): open3d's multi-threaded RANSAC gives different poses from run to run even after
+  `open3d.utility.random.seed` (isl-org/Open3D issues 6169, 7475) and tests must be
+  deterministic. ICP: open3d point-to-plane with a Tukey loss at the registration voxel, then a
+  damped (Levenberg-Marquardt) point-to-surface level on the fine tessellation whose residual
+  for a point past the edge of an open surface is its whole distance to the edge curve. The
+  hood is close to a surface of revolution: point-to-plane alone lets it slide along that soft
+  direction by centimetres as soon as the build deviation pushes.
+- `closest_points`: closest point on the tessellation (open3d RaycastingScene), then a
   Gauss-Newton projection onto the exact parametric surface from the hit's (u, v), which is
   interpolated from the triangle's vertices by the hit's barycentric coordinates.
+- `stray_points`: after localisation, points whose distance disagrees with their neighbours'
+  (outliers too close to the object for the statistical filter).
 - `e_d`: E_D max / ave / 95th percentile as % of the CAD bounding-box diagonal (table 1).
 
 Large clouds are processed in chunks of `TOL.chunk` points so a 10^6-point check stays well
@@ -52,38 +62,51 @@ class ScanTolerances:
     voxel_fraction: float = 0.01
     sor_neighbors: int = 20               # statistical outlier removal: neighbours per point
     sor_std_ratio: float = 3.0            # ... and the cut, in standard deviations of the mean
+    sor_passes: int = 2                   # many outliers inflate the spread; a second pass sees it clean
+    # stray points: after localisation, a point whose distance differs from the median of its
+    # neighbours' by more than stray_sigmas robust sigmas (and stray_min_voxels voxels) is an
+    # outlier that sits too close to the object for the statistical filter
+    stray_neighbors: int = 16
+    stray_sigmas: float = 6.0
+    stray_min_voxels: float = 0.1
+    stray_candidates_quantile: float = 90.0   # only points with |d| above this percentile are tested
     normal_radius_voxels: float = 2.0
     normal_max_nn: int = 30
     # FPFH scales, coarse first: (downsampling voxel in voxels, feature radius in that voxel).
     # Smooth freeform surfaces give flat, uninformative histograms at a few voxels (every
     # point looks alike); radii of a third of the object make them distinctive.
     fpfh_scales: tuple[tuple[float, float], ...] = ((3.0, 10.0), (2.0, 10.0), (1.0, 5.0))
-    fpfh_max_nn: int = 400
-    global_accept_fitness: float = 0.9    # stop trying finer feature scales at this fitness
+    fpfh_max_nn: int = 200
+    global_accept_fitness: float = 0.98   # stop trying finer feature scales at this fitness
     ransac_distance_voxels: float = 1.5   # inlier distance of a RANSAC hypothesis
     ransac_edge_ratio: float = 0.9        # triangle edges must agree to this ratio
     ransac_max_hypotheses: int = 60_000
     ransac_batch: int = 2_000
     ransac_confidence: float = 0.9999
     ransac_candidates: int = 12           # best hypotheses scored on the whole cloud
-    retry_candidates: int = 3             # further global candidates ICP tries on a poor fit
+    ransac_score_matches: int = 3_000     # matches a hypothesis is counted on (evenly chosen)
+    retry_candidates: int = 2             # further global candidates ICP tries on a poor fit
+    retry_below_fitness: float = 0.99     # ... "poor": a part of a nearly symmetric sheet can fit
+                                          # a wrong place to 98 %; the right place fits better
     # ICP levels: (downsampling voxel, max correspondence distance) in voxels, coarse to fine;
     # the Tukey loss parameter of each level is its correspondence distance
-    icp_levels: tuple[tuple[float, float], ...] = ((1.0, 3.0), (0.5, 1.5))
+    icp_levels: tuple[tuple[float, float], ...] = ((1.0, 3.0),)
     icp_max_iterations: int = 40
     icp_relative: float = 1e-7
-    # the last level: Gauss-Newton on exact point-to-surface distances
+    # the last level: damped point-to-surface least squares on the fine tessellation
     exact_points: int = 40_000
-    exact_corr_voxels: float = 1.0        # Tukey parameter and correspondence gate, in voxels
-    exact_iterations: int = 10
-    exact_rotation_tol: float = 1e-7      # rad
-    exact_translation_tol_mm: float = 1e-5
-    min_fitness: float = 0.8              # final ICP fitness below this fails the check
+    exact_corr_voxels: float = 3.0        # Tukey parameter and correspondence gate, in voxels
+    fitness_corr_voxels: float = 1.0      # fitness: share of points within this of the CAD
+    exact_iterations: int = 12
+    exact_rotation_tol: float = 2e-6      # rad
+    exact_translation_tol_mm: float = 1e-4
+    min_fitness: float = 0.95             # final fitness below this fails the check
+    min_coverage_pct: float = 40.0        # share of the CAD the scan must cover, or the check fails
     far_fraction: float = 0.05            # |d| above this share of the diagonal: off the object
     tessellation_fraction: float = 1 / 400   # edge length of the distance tessellation / diagonal
     target_fraction: float = 1 / 400      # spacing of the dense ICP target sample / diagonal
     newton_iterations: int = 8
-    newton_tolerance_mm: float = 1e-7
+    newton_tolerance_mm: float = 1e-5
     chunk: int = 200_000
     # a scan in mm has a size (robust bbox diagonal) between these multiples of the CAD's
     size_window: tuple[float, float] = (0.2, 1.6)
@@ -105,7 +128,8 @@ class ScanUnitsError(InputFileError):
 
 
 class ScanCheckFailed(PipelineError, ValueError):
-    """The scan could not be matched to the CAD (fitness too low): the check failed.
+    """The scan could not be matched to the CAD (fitness too low, or it covers too little of
+    the CAD to tell it from a smaller object): the check failed.
 
     Raised after the report (marked "passed": false) was written; `report` holds it.
     """
@@ -192,8 +216,15 @@ def read_scan(path: str | Path, *, scale: float = 1.0, seed: int = 0) -> RawScan
     return RawScan(path=path, points=points, scale=float(scale), source=source)
 
 
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
+              "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4,
+              "double": 8, "float64": 8}
+
+
 def _ply_header(path: Path, shown: str) -> dict:
-    """{'format', 'vertices', 'faces'} from a PLY header; InputFileError if it is not one."""
+    """{'format', 'vertices', 'faces', 'min_bytes'} from a PLY header; InputFileError if it is
+    not one. `min_bytes` is the size a binary file needs for its vertex element when that comes
+    first and has fixed-size properties (None otherwise)."""
     with path.open("rb") as fh:
         head = fh.read(65536)
     if not head.startswith(b"ply"):
@@ -201,16 +232,28 @@ def _ply_header(path: Path, shown: str) -> dict:
     end = head.find(b"end_header")
     if end < 0:
         raise InputFileError(f"{shown}: PLY header has no end_header line (truncated or corrupt)")
-    info = {"format": None, "vertices": 0, "faces": 0}
+    body_start = head.find(b"\n", end) + 1
+    info = {"format": None, "vertices": 0, "faces": 0, "min_bytes": None}
+    element, first, record, fixed = None, None, 0, True
     for raw in head[:end].decode("ascii", "replace").splitlines():
         words = raw.split()
         if len(words) >= 2 and words[0] == "format":
             info["format"] = words[1]
-        if len(words) == 3 and words[0] == "element" and words[1] in ("vertex", "face"):
-            try:
-                info["vertices" if words[1] == "vertex" else "faces"] = int(words[2])
-            except ValueError:
-                raise InputFileError(f"{shown}: PLY header: bad element count {raw.strip()!r}") from None
+        if len(words) == 3 and words[0] == "element":
+            element = words[1]
+            first = first or element
+            if element in ("vertex", "face"):
+                try:
+                    info["vertices" if element == "vertex" else "faces"] = int(words[2])
+                except ValueError:
+                    raise InputFileError(f"{shown}: PLY header: bad element count {raw.strip()!r}") from None
+        if words[:1] == ["property"] and element == "vertex":
+            if len(words) == 3 and words[1] in _PLY_SIZES:
+                record += _PLY_SIZES[words[1]]
+            else:
+                fixed = False
+    if info["format"] in ("binary_little_endian", "binary_big_endian") and first == "vertex" and fixed:
+        info["min_bytes"] = body_start + info["vertices"] * record
     return info
 
 
@@ -218,6 +261,10 @@ def _read_ply(path: Path, shown: str, seed: int) -> tuple[np.ndarray, str | None
     info = _ply_header(path, shown)
     if info["vertices"] == 0:
         raise InputFileError(f"{shown}: the PLY file holds no points (element vertex 0)")
+    if info["min_bytes"] is not None and path.stat().st_size < info["min_bytes"]:
+        raise InputFileError(f"{shown}: PLY file is truncated: its header announces "
+                             f"{info['vertices']} points ({info['min_bytes']} bytes), the file has "
+                             f"{path.stat().st_size} bytes")
     if info["faces"] and info["vertices"] < MESH_SAMPLE_BELOW:
         points, source = _read_mesh(path, shown, seed)
         return points, source
@@ -243,7 +290,7 @@ def _read_o3d_points(path: Path, shown: str, kind: str) -> np.ndarray:
 
 def _read_text(path: Path, shown: str) -> np.ndarray:
     """x y z (and any further columns, ignored) per line; PTS count lines and headers skipped."""
-    skip, delimiter = 0, None
+    skip, delimiter, found = 0, None, False
     try:
         with path.open("r", encoding="utf-8", errors="strict") as fh:
             for line in fh:
@@ -259,9 +306,13 @@ def _read_text(path: Path, shown: str) -> np.ndarray:
                 if len(fields) < 3:
                     raise InputFileError(f"{shown}: line {skip + 1}: expected at least 3 numbers "
                                          f"(x y z), got {stripped[:60]!r}")
+                found = True
                 break
     except UnicodeDecodeError:
         raise InputFileError(f"{shown}: not a text point file (binary content)") from None
+    if not found:
+        raise InputFileError(f"{shown}: no line of x y z numbers found (an empty point list, "
+                             f"or not a point file)")
     try:
         data = np.loadtxt(path, usecols=(0, 1, 2), skiprows=skip, delimiter=delimiter,
                           comments=("#", "//"), dtype=np.float64, ndmin=2)
@@ -352,13 +403,16 @@ def clean_scan(raw: RawScan, *, cell_mm: float, tol: ScanTolerances = TOL) -> Cl
                              f"least {4 * tol.sor_neighbors}")
     pts = pts[spatial_order(pts, cell_mm)]
     o3d = _o3d()
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    _, kept = cloud.remove_statistical_outlier(nb_neighbors=tol.sor_neighbors, std_ratio=tol.sor_std_ratio)
-    del cloud
-    kept = np.asarray(kept, dtype=np.int64)
-    n_out = int(pts.shape[0] - kept.size)
-    if n_out:
+    n_finite = pts.shape[0]
+    for _ in range(tol.sor_passes):
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        _, kept = cloud.remove_statistical_outlier(nb_neighbors=tol.sor_neighbors, std_ratio=tol.sor_std_ratio)
+        del cloud
+        kept = np.asarray(kept, dtype=np.int64)
+        if kept.size == pts.shape[0]:
+            break
         pts = pts[np.sort(kept)]
+    n_out = int(n_finite - pts.shape[0])
     return CleanScan(points=np.ascontiguousarray(pts), n_read=n_read, n_nonfinite=n_bad, n_outliers=n_out)
 
 
@@ -494,6 +548,7 @@ class CadModel:
     target_normals: np.ndarray     # (m, 3) exact unit normals there
     area_mm2: float
     _scene: object = field(default=None, repr=False)
+    _tree: object = field(default=None, repr=False)
     _target_cloud: object = field(default=None, repr=False)
     _fpfh: dict = field(default_factory=dict, repr=False)
 
@@ -506,6 +561,17 @@ class CadModel:
                                 o3d.core.Tensor(self.tessellation.triangles.astype(np.uint32)))
             self._scene = scene
         return self._scene
+
+    def tree(self):
+        """scipy cKDTree of the dense target sample (built once)."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(self.target_points, balanced_tree=False, compact_nodes=False)
+        return self._tree
+
+    @property
+    def target_spacing_mm(self) -> float:
+        return math.sqrt(self.area_mm2 / self.target_points.shape[0])
 
     def target_cloud(self):
         """The dense target as an open3d PointCloud with normals."""
@@ -641,6 +707,9 @@ def _ransac(src: np.ndarray, tgt: np.ndarray, pairs: tuple[np.ndarray, np.ndarra
     m = cs.shape[0]
     if m < 3:
         return np.zeros((0, 4, 4)), np.zeros(0, int), 0
+    pick = np.unique(np.linspace(0, m - 1, min(m, tol.ransac_score_matches)).astype(np.int64))
+    score_s, score_t = cs[pick], ct[pick]
+    m_score = pick.size
     best_t: list[np.ndarray] = []
     best_c: list[np.ndarray] = []
     tried, best = 0, 0
@@ -658,8 +727,13 @@ def _ransac(src: np.ndarray, tgt: np.ndarray, pairs: tuple[np.ndarray, np.ndarra
         if not ok.any():
             continue
         hyp = _kabsch(s[ok], t[ok])
-        moved = np.einsum("bij,mj->bmi", hyp[:, :3, :3], cs) + hyp[:, None, :3, 3]
-        counts = (((moved - ct[None]) ** 2).sum(axis=2) < thr2).sum(axis=1)
+        # score on at most ransac_score_matches matches, 256 hypotheses at a time: the
+        # (hypotheses, matches, 3) block stays small (about 18 MB)
+        counts = np.empty(hyp.shape[0], np.int64)
+        for b0 in range(0, hyp.shape[0], 256):
+            h = hyp[b0:b0 + 256]
+            moved = np.einsum("bij,mj->bmi", h[:, :3, :3], score_s) + h[:, None, :3, 3]
+            counts[b0:b0 + 256] = (((moved - score_t[None]) ** 2).sum(axis=2) < thr2).sum(axis=1)
         best_t.append(hyp)
         best_c.append(counts)
         # keep the pool small: the best candidates so far
@@ -667,7 +741,7 @@ def _ransac(src: np.ndarray, tgt: np.ndarray, pairs: tuple[np.ndarray, np.ndarra
         top = np.argsort(-all_c, kind="stable")[: tol.ransac_candidates * 4]
         best_t, best_c = [all_t[top]], [all_c[top]]
         best = int(all_c[top[0]])
-        w = best / m
+        w = best / m_score
         if w > 0:
             needed = math.log(1 - tol.ransac_confidence) / math.log(max(1e-12, 1 - w ** 3)) * 2
     if not best_t:
@@ -726,7 +800,7 @@ def global_registration(points: np.ndarray, cad: CadModel, *, seed: int = 0,
     if cloud_pts.shape[0] < 10:
         raise GeometryError(f"only {cloud_pts.shape[0]} scan points left at the registration voxel "
                             f"{voxel:.3g} mm: the scan is too small or too sparse for this CAD")
-    tree = cKDTree(cad.target_points)
+    tree = cad.tree()
     threshold = tol.ransac_distance_voxels * voxel
     rng = np.random.default_rng(seed)
 
@@ -801,17 +875,23 @@ def refine_icp(points: np.ndarray, cad: CadModel, init: np.ndarray, *,
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
         source = cloud.voxel_down_sample(voxel)
         del cloud
+        before = reg.evaluate_registration(source, target, corr, transform)
         result = reg.registration_icp(
             source, target, corr, transform,
             reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=corr)),
             reg.ICPConvergenceCriteria(relative_fitness=tol.icp_relative, relative_rmse=tol.icp_relative,
                                        max_iteration=tol.icp_max_iterations))
-        transform = np.asarray(result.transformation).copy()
+        # open3d's point-to-plane step is undamped: on a nearly flat or wrong match it can jump
+        # away in one iteration; then the level is dropped and the damped last level goes on
+        diverged = result.fitness < 0.5 * before.fitness
+        if not diverged:
+            transform = np.asarray(result.transformation).copy()
         # open3d's inlier RMSE is point-to-point to the nearest CAD sample (it includes the
-        # sample spacing); the exact level below reports distances to the surface itself
+        # sample spacing); the last level reports distances to the surface itself
         levels.append({"level": f"open3d voxel {voxel:.3g} mm", "voxel_mm": voxel, "max_corr_mm": corr,
                        "points": len(source.points), "fitness": float(result.fitness),
-                       "inlier_rmse_mm": float(result.inlier_rmse), "seconds": round(time.perf_counter() - t0, 4)})
+                       "inlier_rmse_mm": float(result.inlier_rmse), "diverged": bool(diverged),
+                       "seconds": round(time.perf_counter() - t0, 4)})
     return transform, levels
 
 
@@ -834,43 +914,82 @@ def evenly(points: np.ndarray, n: int) -> np.ndarray:
 
 def refine_exact(points: np.ndarray, cad: CadModel, init: np.ndarray, *,
                  tol: ScanTolerances = TOL) -> tuple[np.ndarray, dict]:
-    """The last ICP level: Gauss-Newton on the distances to the exact surface.
+    """The last ICP level: damped least squares on point-to-surface distances.
 
-    Each iteration finds every point's exact foot and normal (`closest_points`) and solves the
-    linearised point-to-plane problem min sum w_i (d_i + (x_i - c) x n_i . omega + n_i . tau)^2
-    with Tukey weights w_i of parameter `tol.exact_corr_voxels` voxels (points beyond it are
-    not correspondences). Uses at most `tol.exact_points` scan points.
+    Each iteration finds every point's foot f_i on the fine tessellation (`closest_points`
+    with exact=False: within its chordal error, ~1e-3 mm, of the surface) and solves the
+    linearised problem min sum w_i (r_i + (x_i - c) x g_i . omega + g_i . tau)^2 with
+    r_i = g_i . (x_i - f_i) and Tukey weights w_i of parameter `tol.exact_corr_voxels` voxels.
+    g_i is the unit normal at an interior foot (point-to-plane) and the unit vector from the
+    foot at a foot on the boundary of an open surface: a scan point past the CAD's edge is
+    pulled back by its whole distance. Without that term a nearly symmetric open sheet (the
+    hood is close to a surface of revolution) slides along its soft direction whenever the
+    build deviation pushes it. Levenberg-Marquardt, because which points lie past the edge
+    changes with the pose and plain Gauss-Newton then oscillates. Uses at most
+    `tol.exact_points` scan points (evenly spaced in their sorted order).
     """
     t0 = time.perf_counter()
     pts = evenly(points, tol.exact_points)
     k = tol.exact_corr_voxels * cad.voxel_mm
-    transform = np.asarray(init, dtype=np.float64).copy()
-    iterations = 0
-    for iterations in range(1, tol.exact_iterations + 1):
+
+    tree = cad.tree()
+    reach = k + 3 * cad.target_spacing_mm
+
+    def linearise(transform: np.ndarray):
+        """(Tukey cost, normal matrix (6, 6), gradient (6,), centre, weight sum) at a transform."""
         x = apply_transform(transform, pts)
-        close = closest_points(x, cad, tol=tol)
-        d, n = close.signed_mm, close.normals
-        r = np.abs(d)
-        w = np.where(r < k, (1 - (r / k) ** 2) ** 2, 0.0)
-        if w.sum() < 6:
-            break
-        c = (x * w[:, None]).sum(axis=0) / w.sum()
-        jac = np.hstack([np.cross(x - c, n), n])                       # (m, 6)
-        a = (jac * w[:, None]).T @ jac
-        b = (jac * w[:, None]).T @ d
+        # points farther than the Tukey parameter weigh nothing: a k-d tree sorts them out
+        # quickly, where a closest-point query far from the mesh is slow
+        nn, _ = tree.query(x, k=1, distance_upper_bound=reach)
+        near = np.isfinite(nn)
+        far_cost = k * k / 6 * float((~near).sum())
+        x = x[near]
+        if x.shape[0] < 6:
+            return far_cost, np.zeros((6, 6)), np.zeros(6), np.zeros(3), 0.0
+        close = closest_points(x, cad, exact=False, tol=tol)
+        diff = x - close.feet
+        dist = np.linalg.norm(diff, axis=1)
+        edge = close.on_boundary & (dist > 1e-9)
+        g = np.where(edge[:, None], diff / np.where(edge, dist, 1.0)[:, None], close.normals)
+        r = np.einsum("ij,ij->i", g, diff)
+        t = np.minimum((r / k) ** 2, 1.0)
+        cost = float((k * k / 6 * (1 - (1 - t) ** 3)).sum()) + far_cost
+        w = (1 - t) ** 2                                                # Tukey weights
+        c = (x * w[:, None]).sum(axis=0) / max(w.sum(), 1e-300)
+        jac = np.hstack([np.cross(x - c, g), g])                       # (m, 6)
+        return cost, (jac * w[:, None]).T @ jac, (jac * w[:, None]).T @ r, c, float(w.sum())
+
+    transform = np.asarray(init, dtype=np.float64).copy()
+    cost, a, b, c, wsum = linearise(transform)
+    lam, iterations, accepted = 1e-4, 0, 0
+    # Levenberg-Marquardt: which points lie past the edge changes with the pose, so plain
+    # Gauss-Newton can oscillate; a step that raises the robust cost is retried shorter
+    while iterations < tol.exact_iterations and wsum >= 6:
+        iterations += 1
         try:
-            delta = -np.linalg.solve(a + 1e-12 * np.trace(a) * np.eye(6) / 6, b)
+            delta = -np.linalg.solve(a + lam * np.diag(np.diag(a)) + 1e-15 * np.trace(a) * np.eye(6), b)
         except np.linalg.LinAlgError:
             break
         rot = _rotation(delta[:3])
         step = np.eye(4)
         step[:3, :3] = rot
         step[:3, 3] = c - rot @ c + delta[3:]
-        transform = step @ transform
-        if np.linalg.norm(delta[:3]) < tol.exact_rotation_tol and np.linalg.norm(delta[3:]) < tol.exact_translation_tol_mm:
+        trial = step @ transform
+        small = (np.linalg.norm(delta[:3]) < tol.exact_rotation_tol
+                 and np.linalg.norm(delta[3:]) < tol.exact_translation_tol_mm)
+        if small:
             break
-    level = {"level": "exact surface", "voxel_mm": None, "max_corr_mm": k, "points": int(pts.shape[0]),
-             "iterations": iterations, "seconds": round(time.perf_counter() - t0, 4)}
+        t_cost, t_a, t_b, t_c, t_w = linearise(trial)
+        if t_cost <= cost:
+            transform, cost, a, b, c, wsum = trial, t_cost, t_a, t_b, t_c, t_w
+            lam = max(lam / 4, 1e-9)
+            accepted += 1
+        else:
+            lam *= 8
+            if lam > 1e8:
+                break
+    level = {"level": "point to surface, Levenberg-Marquardt", "voxel_mm": None, "max_corr_mm": k, "points": int(pts.shape[0]),
+             "iterations": iterations, "accepted_steps": accepted, "seconds": round(time.perf_counter() - t0, 4)}
     return transform, level
 
 
@@ -893,16 +1012,16 @@ def localise(points: np.ndarray, cad: CadModel, *, init: np.ndarray | None = Non
         levels.append(exact)
         # the figures of the ICP step: exact distances of the points the exact level used
         close = closest_points(apply_transform(transform, evenly(points, tol.exact_points)), cad, tol=tol)
-        fit, rmse = inlier_stats(close.signed_mm, exact["max_corr_mm"])
+        fit, rmse = inlier_stats(close.signed_mm, tol.fitness_corr_voxels * cad.voxel_mm)
         exact.update(fitness=fit, inlier_rmse_mm=rmse)
         if best is None or (fit, -rmse) > (best[0], -best[1]):
             best = (fit, rmse, transform, levels)
         # a poor fit from the best global candidate: the next distinct candidates get a try
-        if best[0] >= tol.min_fitness:
+        if best[0] >= tol.retry_below_fitness:
             break
     fit, rmse, transform, levels = best
     icp = StepResult(transform=transform, fitness=fit, inlier_rmse_mm=rmse,
-                     max_corr_mm=levels[-1]["max_corr_mm"], seconds=time.perf_counter() - t0,
+                     max_corr_mm=tol.fitness_corr_voxels * cad.voxel_mm, seconds=time.perf_counter() - t0,
                      details={"method": "point_to_plane_tukey", "starts_tried": tried})
     return Registration(global_step=glob, icp=icp, levels=levels)
 
@@ -926,6 +1045,7 @@ class Closest:
     normals: np.ndarray
     uv: np.ndarray
     refined: np.ndarray
+    on_boundary: np.ndarray        # the foot lies on the boundary curve of an open surface
 
 
 def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
@@ -989,16 +1109,18 @@ def project_to_surface(surface: Surface, points: np.ndarray, uv0: np.ndarray, *,
     return uv, foot, normal, done
 
 
-def closest_points(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = TOL,
-                   progress=None) -> Closest:
+def closest_points(points: np.ndarray, cad: CadModel, *, exact: bool = True,
+                   tol: ScanTolerances = TOL, progress=None) -> Closest:
     """Closest points on the exact CAD surface of points (n, 3) in the CAD frame (mm).
 
     The closest point on the tessellation (RaycastingScene) gives a foot's (u, v) from the
     barycentric coordinates of the hit; Gauss-Newton moves it onto the exact surface. The
     exact foot is kept unless its projection did not converge or came out farther than the
     tessellation's hit by more than the tessellation's chordal error (e.g. at a pole of the
-    parameterisation); there the tessellation's hit and triangle normal stand. Chunked by
-    `tol.chunk` points; `progress` wraps the chunk iterator (a console bar).
+    parameterisation); there the tessellation's hit and triangle normal stand. With
+    `exact=False` the tessellation's hits are the feet (registration iterations: the mesh is
+    within its chordal error, about 1e-3 mm, of the surface). Chunked by `tol.chunk` points;
+    `progress` wraps the chunk iterator (a console bar).
     """
     o3d = _o3d()
     scene = cad.scene()
@@ -1009,6 +1131,8 @@ def closest_points(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = T
     normals = np.empty((n, 3))
     uv_out = np.empty((n, 2))
     refined = np.empty(n, bool)
+    boundary = np.zeros(n, bool)
+    dom = cad.surface.domain
     slack = cad.diag_mm * tol.tessellation_fraction * 0.05 + 1e-6
     starts = range(0, n, tol.chunk)
     for k in (progress(starts) if progress else starts):
@@ -1022,10 +1146,13 @@ def closest_points(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = T
         tri_n /= np.linalg.norm(tri_n, axis=1, keepdims=True) + 1e-300
         w = np.stack([1 - bary[:, 0] - bary[:, 1], bary[:, 0], bary[:, 1]], axis=1)
         uv0 = np.einsum("mk,mkj->mj", w, tess.uv[tess.triangles[tri]])
-        uv, foot, normal, conv = project_to_surface(cad.surface, p, uv0)
-        d_exact = np.linalg.norm(p - foot, axis=1)
-        d_mesh = np.linalg.norm(p - hit, axis=1)
-        good = conv & np.isfinite(normal).all(axis=1) & (d_exact <= d_mesh + slack)
+        if exact:
+            uv, foot, normal, conv = project_to_surface(cad.surface, p, uv0)
+            d_exact = np.linalg.norm(p - foot, axis=1)
+            d_mesh = np.linalg.norm(p - hit, axis=1)
+            good = conv & np.isfinite(normal).all(axis=1) & (d_exact <= d_mesh + slack)
+        else:
+            uv, foot, normal, good = uv0, hit, tri_n, np.zeros(p.shape[0], bool)
         foot = np.where(good[:, None], foot, hit)
         normal = np.where(good[:, None], normal, tri_n)
         diff = p - foot
@@ -1036,7 +1163,13 @@ def closest_points(points: np.ndarray, cad: CadModel, *, tol: ScanTolerances = T
         feet[sl], normals[sl] = foot, normal
         uv_out[sl] = np.where(good[:, None], uv, uv0)
         refined[sl] = good
-    return Closest(signed_mm=signed, feet=feet, normals=normals, uv=uv_out, refined=refined)
+        eps_u, eps_v = 1e-9 * dom.width, 1e-9 * dom.height
+        if not cad.surface.periodic[0]:
+            boundary[sl] |= (uv_out[sl, 0] <= dom.u0 + eps_u) | (uv_out[sl, 0] >= dom.u1 - eps_u)
+        if not cad.surface.periodic[1]:
+            boundary[sl] |= (uv_out[sl, 1] <= dom.v0 + eps_v) | (uv_out[sl, 1] >= dom.v1 - eps_v)
+    return Closest(signed_mm=signed, feet=feet, normals=normals, uv=uv_out, refined=refined,
+                   on_boundary=boundary)
 
 
 def e_d(signed_mm: np.ndarray, diag_mm: float) -> dict:
@@ -1049,6 +1182,35 @@ def e_d(signed_mm: np.ndarray, diag_mm: float) -> dict:
             "e_d_p95_pct": 100 * p95 / diag_mm, "e_d_max_mm": mx, "e_d_ave_mm": ave,
             "e_d_p95_mm": p95, "signed_mean_mm": float(signed_mm.mean()),
             "signed_min_mm": float(signed_mm.min()), "signed_max_mm": float(signed_mm.max())}
+
+
+def stray_points(points: np.ndarray, signed_mm: np.ndarray, voxel_mm: float, *,
+                 tol: ScanTolerances = TOL) -> tuple[np.ndarray, float]:
+    """(mask (n,) of stray points, threshold in mm): points among the largest |d| whose signed
+    distance differs from the median of their `tol.stray_neighbors` neighbours' by more than
+    the threshold. A real deviation of the built object is smooth, so its neighbours share
+    it; an outlier close to the surface does not. The threshold is `tol.stray_sigmas` robust
+    standard deviations of that difference over an even subsample (the scanner noise), and at
+    least `tol.stray_min_voxels` voxels."""
+    from scipy.spatial import cKDTree
+    n = points.shape[0]
+    mask = np.zeros(n, bool)
+    k = tol.stray_neighbors
+    if n <= 4 * k:
+        return mask, math.inf
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    sub = np.unique(np.linspace(0, n - 1, min(n, 20_000)).astype(np.int64))
+    _, nb = tree.query(points[sub], k=k + 1, workers=-1)
+    resid = signed_mm[sub] - np.median(signed_mm[nb[:, 1:]], axis=1)
+    sigma = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
+    threshold = max(tol.stray_sigmas * sigma, tol.stray_min_voxels * voxel_mm)
+    a = np.abs(signed_mm)
+    cand = np.flatnonzero(a >= np.percentile(a, tol.stray_candidates_quantile))
+    for start in range(0, cand.size, tol.chunk):
+        c = cand[start:start + tol.chunk]
+        _, nb = tree.query(points[c], k=k + 1, workers=-1)
+        mask[c] = np.abs(signed_mm[c] - np.median(signed_mm[nb[:, 1:]], axis=1)) > threshold
+    return mask, threshold
 
 
 def coverage(points_cad: np.ndarray, cad: CadModel) -> float:
@@ -1077,12 +1239,29 @@ def pose_error(found: np.ndarray, truth: np.ndarray, symmetries: list[np.ndarray
     return best
 
 
-def ellipsoid_symmetries() -> list[np.ndarray]:
-    """The four rotations mapping an axis-aligned ellipsoid onto itself (identity and the
-    half turns about x, y and z)."""
-    out = []
-    for diag in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+def half_turns(axes: str = "xyz") -> list[np.ndarray]:
+    """The identity and the half turns about the named coordinate axes (4x4 each)."""
+    flips = {"x": (1, -1, -1), "y": (-1, 1, -1), "z": (-1, -1, 1)}
+    out = [np.eye(4)]
+    for axis in axes:
         m = np.eye(4)
-        m[:3, :3] = np.diag(diag)
+        m[:3, :3] = np.diag(flips[axis])
         out.append(m)
     return out
+
+
+def symmetries_of(surface: Surface) -> list[np.ndarray]:
+    """Rigid motions S (4x4) that map the CAD surface onto itself, so S @ T is as right as T.
+
+    Ellipsoid: the half turns about its axes. Hyperbolic paraboloid z = x y / c over a square:
+    the same (a half turn about x maps (x, y, z) to (x, -y, -z)). Ring Dupin cyclide: the half
+    turn about x (it is symmetric in y -> -y and z -> -z). Anything else: the identity only
+    (the hood's mirror symmetry is no rigid motion).
+    """
+    from .geometry.analytic import DupinCyclide, Ellipsoid, HyperbolicParaboloid
+    if isinstance(surface, (Ellipsoid, HyperbolicParaboloid)):
+        return half_turns("xyz")
+    if isinstance(surface, DupinCyclide):
+        return half_turns("x")
+    return [np.eye(4)]
+

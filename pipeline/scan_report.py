@@ -37,7 +37,8 @@ def default_scan_out_dir(config_path: Path) -> Path:
 
 def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Path | None = None,
                console: Console = SILENT, *, scale: float = 1.0, seed: int = 0,
-               min_fitness: float | None = None, init: np.ndarray | None = None,
+               min_fitness: float | None = None, min_coverage_pct: float | None = None,
+               init: np.ndarray | None = None,
                tol: S.ScanTolerances = S.TOL) -> dict:
     """Localise a scan of the built object against the config's CAD surface and measure E_D.
 
@@ -46,12 +47,15 @@ def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Pa
     `init` (4x4, scan -> CAD) skips the global registration. Raises ConfigError or
     InputFileError (exit 2) on bad input, ScanUnitsError (exit 2) for a scan that is not in mm,
     and ScanCheckFailed (exit 3) after writing a report marked "passed": false when the scan
-    does not fit the CAD (fitness below `min_fitness`, default `tol.min_fitness`).
+    does not fit the CAD (fitness below `min_fitness`, default `tol.min_fitness`) or covers too
+    little of it to tell a partial scan from a smaller object (below `min_coverage_pct`,
+    default `tol.min_coverage_pct`).
     """
     from .config import load_config
     from .surfaces import surface_stage
 
     min_fitness = tol.min_fitness if min_fitness is None else float(min_fitness)
+    min_coverage = tol.min_coverage_pct if min_coverage_pct is None else float(min_coverage_pct)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
 
@@ -91,22 +95,34 @@ def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Pa
         it, desc="distances", total=n_chunks, unit="chunk"))
     signed = close.signed_mm
     refined = int(close.refined.sum())
+    past_edge = close.on_boundary
+    plot_idx = _plot_indices(points.shape[0])
+    plot_normals = close.normals[plot_idx]
     del close
     far = np.abs(signed) > tol.far_fraction * diag
-    measured = signed[~far]
+    stray, stray_mm = S.stray_points(points, signed, voxel, tol=tol)
+    # a point past the CAD's edge is a real discrepancy (a bigger object, or a pose that slid),
+    # never a stray point, though its distance to the edge curve jumps between neighbours
+    stray &= ~far & ~past_edge
+    measured = signed[~far & ~stray]
     fitness, rmse = S.inlier_stats(signed, reg.icp.max_corr_mm)
-    passed = fitness >= min_fitness and measured.size > 0
-    figures = S.e_d(measured, diag) if measured.size else {}
     cover = S.coverage(points, cad)
+    passed = fitness >= min_fitness and cover >= min_coverage and measured.size > 0
+    figures = S.e_d(measured, diag) if measured.size else {}
     timings["distance"] = _lap(console, "distance", (
         f"E_D max {figures['e_d_max_pct']:.3g} % ave {figures['e_d_ave_pct']:.3g} % "
-        f"p95 {figures['e_d_p95_pct']:.3g} % of {diag:.4g} mm" if figures else "no points measured"), t0)
+        f"p95 {figures['e_d_p95_pct']:.3g} % of {diag:.4g} mm" if passed else
+        f"fitness {fitness:.3f}, coverage {cover:.1f} %: the check fails, no E_D"), t0)
 
     failure = None
-    if not passed:
+    if fitness < min_fitness or not measured.size:
         failure = (f"fitness {fitness:.3f} is below {min_fitness:g}: the scan does not match the CAD "
                    f"of {config_path.name} ({surface.name}); a different object, the wrong config, "
                    f"or a scan too poor to localise")
+    elif cover < min_coverage:
+        failure = (f"the scan covers only {cover:.1f} % of the CAD surface of {config_path.name} "
+                   f"(at least {min_coverage:g} % needed): a different, smaller object fits part of "
+                   f"it as well as a partial scan does")
     limit = colour_limit(measured if measured.size else signed)
     report = {
         "passed": bool(passed),
@@ -124,7 +140,8 @@ def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Pa
         "surface": {"name": surface.name, "bbox_diag_mm": diag},
         "scan": {"file": shown, "scale": scale, "points_read": clean.n_read,
                  "non_finite": clean.n_nonfinite, "outliers": clean.n_outliers,
-                 "points_kept": clean.n_kept, "far": int(far.sum()),
+                 "points_kept": clean.n_kept, "far": int(far.sum()), "stray": int(stray.sum()),
+                 "past_edge": int(past_edge.sum()),
                  "points_measured": int(measured.size)},
         "distances_mm": ({k: v for k, v in figures.items() if not k.endswith("_pct")} if passed else None),
         "coverage_pct": cover,
@@ -134,18 +151,25 @@ def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Pa
                 "levels": reg.levels, **reg.icp.details},
         "exact_refinement": {"refined": refined, "tessellation_only": int(signed.size - refined),
                              "triangles": int(cad.tessellation.triangles.shape[0])},
-        "thresholds": {"min_fitness": min_fitness, "far_mm": tol.far_fraction * diag,
-                       "voxel_mm": voxel, "fitness_max_corr_mm": reg.icp.max_corr_mm},
+        "thresholds": {"min_fitness": min_fitness, "min_coverage_pct": min_coverage,
+                       "far_mm": tol.far_fraction * diag, "stray_mm": stray_mm, "voxel_mm": voxel,
+                       "fitness_max_corr_mm": reg.icp.max_corr_mm},
         "colour_limit_mm": limit,
         "seed": seed,
+        "out_dir": str(out),
     }
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / PLY_NAME, "wb") as fh:
-        write_ply(fh, points, colors=distance_colours(signed, limit), scalars={"distance": signed},
+        write_ply(fh, points, colors=distance_colours(signed, limit),
+                  scalars={"distance": signed, "measured": (~far & ~stray).astype(np.float32)},
                   comments=[f"scan check of {shown} against {config_path.name}",
-                            "units mm, CAD frame; distance = signed distance to the CAD surface"])
-    plot_deviation(points, signed, limit, out / PNG_NAME, title=_title(report, surface.name, diag))
+                            "units mm, CAD frame; distance = signed distance to the CAD surface",
+                            "measured = 1 for points in E_D, 0 for far and stray points"])
+    closed = surface.periodic != (False, False)
+    plot_deviation(points[plot_idx], signed[plot_idx], limit, out / PNG_NAME,
+                   title=_title(report, surface.name, diag), all_signed_mm=signed,
+                   normals=plot_normals if closed else None)
     timings["write"] = round(time.perf_counter() - t0, 4)
     timings["total"] = round(time.perf_counter() - t_all, 4)
     report["timings_s"] = timings
@@ -224,28 +248,41 @@ def save_ply(path: str | Path, points: np.ndarray, **kwargs) -> None:
         write_ply(fh, points, **kwargs)
 
 
+def _plot_indices(n: int) -> np.ndarray:
+    """Indices of the points drawn in deviation.png: at most PLOT_POINTS, evenly spread."""
+    return np.linspace(0, n - 1, min(PLOT_POINTS, n)).astype(np.int64)
+
+
 def plot_deviation(points: np.ndarray, signed_mm: np.ndarray, limit: float, path: Path, *,
-                   title: str) -> None:
-    """deviation.png: the localised scan coloured by signed distance with a colour scale bar
-    (mm), beside a histogram of the distances (paper figure 17)."""
+                   title: str, all_signed_mm: np.ndarray | None = None,
+                   normals: np.ndarray | None = None, elev: float = 28, azim: float = -58) -> None:
+    """deviation.png: the localised scan (points (n, 3) CAD frame) coloured by signed distance
+    with a colour scale bar in mm, beside a histogram of all distances (paper figure 17).
+
+    With `normals` (outward, for a closed surface) the points facing away from the viewer are
+    left out, so the far side does not show through the near one."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from .plots import save, set_true_aspect
 
-    idx = np.linspace(0, points.shape[0] - 1, min(PLOT_POINTS, points.shape[0])).astype(np.int64)
-    p, d = points[idx], signed_mm[idx]
+    p, d = points, signed_mm
+    if normals is not None:
+        e, a = np.radians(elev), np.radians(azim)
+        towards_viewer = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+        front = normals @ towards_viewer > 0
+        p, d = p[front], d[front]
     fig = plt.figure(figsize=(11, 6), dpi=110)
     ax = fig.add_subplot(1, 3, (1, 2), projection="3d")
     sc = ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=d, cmap=COLORMAP, vmin=-limit, vmax=limit,
-                    s=1.0, linewidths=0, depthshade=False)
-    set_true_aspect(ax, p)
-    bar = fig.colorbar(sc, ax=ax, shrink=0.7, pad=0.08, extend="both")
+                    s=1.5, linewidths=0, depthshade=False)
+    set_true_aspect(ax, points, elev=elev, azim=azim)
+    bar = fig.colorbar(sc, ax=ax, shrink=0.7, pad=0.14, extend="both")
     bar.set_label("signed distance to CAD [mm]")
     ax.set_title(title, fontsize=10)
     hist = fig.add_subplot(1, 3, 3)
-    clipped = np.clip(signed_mm, -2 * limit, 2 * limit)
-    hist.hist(clipped, bins=80, color="0.35")
+    values = signed_mm if all_signed_mm is None else all_signed_mm
+    hist.hist(np.clip(values, -2 * limit, 2 * limit), bins=80, color="0.35")
     hist.axvline(0.0, color="k", lw=0.8)
     hist.set_xlabel("signed distance [mm] (clipped at +-2x the colour range)")
     hist.set_ylabel("points")

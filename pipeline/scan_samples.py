@@ -85,12 +85,12 @@ def random_pose(rng, diag_mm: float) -> np.ndarray:
 
 def deviation_field(rng, diag_mm: float, amplitude_mm: float, terms: int = 4) -> dict:
     """A smooth offset field f(x) = A sum_k a_k sin(w_k . x + phi_k) in 3D (no seams on any
-    surface), wavelengths between a third and a whole diagonal; scaled later to max |f| = A."""
+    surface), wavelengths between a sixth and half the diagonal; scaled later to max |f| = A."""
     waves = []
     for _ in range(terms):
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        wavelength = diag_mm * rng.uniform(1 / 3, 1.0)
+        wavelength = diag_mm * rng.uniform(1 / 6, 1 / 2)
         waves.append({"k_per_mm": (2 * math.pi / wavelength * direction).tolist(),
                       "phase": float(rng.uniform(0, 2 * math.pi)), "weight": float(rng.uniform(0.5, 1.0))})
     return {"model": "A * sum_k weight_k sin(k_k . x + phase_k) / norm, x the CAD point (mm), "
@@ -196,7 +196,7 @@ def make_sample(spec: SampleSpec, out_dir: Path = SCANS_DIR, *, points: int | No
     ply = out_dir / f"{spec.name}.ply"
     save_ply(ply, scan_points, comments=[f"sample scan {spec.name} of {config_path.name}, units {spec.units}",
                                          "made by python -m pipeline.scan_samples; truth beside it"])
-    symmetric = cfg.surface.kind == "ellipsoid"
+    symmetries = S.symmetries_of(surf.surface)
     truth = {
         "scan": ply.name,
         "config": config_path.name,
@@ -210,8 +210,8 @@ def make_sample(spec: SampleSpec, out_dir: Path = SCANS_DIR, *, points: int | No
         "pose_meaning": "CAD (mm) -> scan frame (mm, before the change of units)",
         "expected_transform": np.linalg.inv(pose).tolist(),
         "expected_transform_meaning": "scan (times scale_to_mm) -> CAD: what scan_check reports",
-        "symmetries": ("ellipsoid: the identity and the half turns about x, y, z (diag(+-1)); "
-                       "S @ expected_transform is as right") if symmetric else None,
+        "symmetries": [m.tolist() for m in symmetries],
+        "symmetries_meaning": "rigid motions S of the CAD onto itself: S @ expected_transform is as right",
         "noise": {"model": "Gaussian along the CAD normal" if base is None else "Gaussian, isotropic",
                   "sigma_mm": spec.noise_mm},
         "deviation": syn.field,

@@ -89,4 +89,56 @@ def unfold_step(job: Job) -> None:
         plot_errors(surface, patches, quads, job.path("errors.png"))
 
 
-STEPS = [surface_step, net_step, patches_step, unfold_step]
+def strips_step(job: Job) -> None:
+    from .strips import strips_stage, write_strips_files
+    art = job.artifacts
+    with job.stage("strips") as note:
+        result = strips_stage(art["surface"].surface, art["patches"], art["quads"],
+                              mode=job.cfg.strips.mode, material=job.cfg.material,
+                              visible=job.cfg.strips.visible, flat=art["flat"])
+        art["strips"] = result
+        job.report["strips"] = result.report
+        write_strips_files(result, job.path, plots=job.cfg.output.plots)
+        rec = result.reconstruction
+        twin = "" if rec is None else f"; reassembled E_D ave {rec.e_d_ave_pct:.3g} %, max {rec.e_d_max_pct:.3g} %"
+        note["summary"] = (f"{len(result.max_strips)} max + {len(result.min_strips)} min strips "
+                           f"({result.mode}, {result.material.name}), {len(result.parts)} parts{twin}")
+    for warning in result.warnings:
+        job.console.info(f"  warning: {warning}")
+
+
+def nesting_step(job: Job) -> None:
+    """Nest the parts on the machine's sheets and write each sheet's SVG, DXF and machine file.
+
+    The one step that uses `machines/` (profiles and writers): it wires the two sides."""
+    from machines.cutfiles import toolpath_of, write_sheet_files
+    from machines.profiles import load_profile
+    from .nesting import layout_summary, nest
+    from .toolpath import toolpath_stats
+
+    cfg, strips = job.cfg, job.artifacts["strips"]
+    profile = load_profile(cfg.machine)
+    sheet = (profile.bed.width_mm, profile.bed.height_mm) if cfg.nesting.sheet == "auto" else cfg.nesting.sheet
+    with job.stage("nesting") as note:
+        sheets = nest(list(strips.parts), sheet_size=tuple(sheet),
+                      margin_mm=max(cfg.nesting.margin_mm, profile.bed.margin_mm),
+                      gap_mm=cfg.nesting.gap_mm, allowed_rotations_deg=strips.material.allowed_rotations_deg,
+                      time_budget_s=cfg.nesting.time_budget_s, seed=cfg.nesting.seed,
+                      clearance_mm=max(profile.kerf_mm, profile.blade_offset_mm))
+        job.artifacts["sheets"] = sheets
+        job.report["nesting"] = {**layout_summary(sheets), "sheet_mm": list(sheet), "machine": profile.name}
+        note["summary"] = (f"{len(strips.parts)} parts on {len(sheets)} sheets of {sheet[0]:g} x {sheet[1]:g} mm, "
+                           f"utilisation {100 * job.report['nesting']['utilisation']:.1f} %")
+    with job.stage("toolpath") as note:
+        cut = travel = 0.0
+        for sheet_ in sheets:
+            toolpath = toolpath_of(sheet_, profile)
+            stats = toolpath_stats(toolpath)
+            cut += stats.cut_length_mm
+            travel += stats.travel_mm
+            write_sheet_files(toolpath, profile, job.staging, sheet_.index + 1)
+        job.report["toolpath"] = {"cut_length_mm": cut, "travel_mm": travel, "dialect": profile.dialect}
+        note["summary"] = f"cut {cut / 1000:.2f} m, travel {travel / 1000:.2f} m -> sheets/ ({profile.dialect})"
+
+
+STEPS = [surface_step, net_step, patches_step, unfold_step, strips_step, nesting_step]

@@ -94,6 +94,10 @@ class Label:
         return Label(self.text, float(x), float(y), self.height_mm, self.angle_deg + rotation_deg)
 
 
+# meta entries that hold polylines in the part's frame (they move with the part)
+GEOMETRY_META_KEYS = ("split_candidates", "marks")
+
+
 @dataclass(frozen=True, eq=False)
 class Part:
     """One part to cut: a strip, or a piece of one.
@@ -142,12 +146,13 @@ class Part:
 
     def transformed(self, rotation_deg: float, dx: float, dy: float) -> "Part":
         """A copy rotated by `rotation_deg` about the origin, then moved by (dx, dy); the
-        (2, 2) segments of meta["split_candidates"] move with it."""
+        polylines of meta["split_candidates"] and meta["marks"] move with it."""
         def tf(p: np.ndarray) -> np.ndarray:
             return rotate_translate(p, rotation_deg, dx, dy)
         meta = dict(self.meta)
-        if "split_candidates" in meta:
-            meta["split_candidates"] = [tf(np.asarray(s, float)) for s in meta["split_candidates"]]
+        for key in GEOMETRY_META_KEYS:
+            if key in meta:
+                meta[key] = [tf(np.asarray(s, float)) for s in meta[key]]
         return Part(self.id, tf(self.outline), tuple(tf(h) for h in self.holes),
                     tuple(tf(s) for s in self.score),
                     tuple(lb.transformed(rotation_deg, dx, dy) for lb in self.labels), meta)

@@ -168,3 +168,14 @@ def test_sheet_toolpath_needs_a_font_for_labels():
     tp = sheet_toolpath(sheet, text_strokes=_no_labels)
     assert [p.role for p in tp.paths][-1] == "outline"
     assert math.isclose(tp.width, 100)
+
+
+def test_marks_and_split_candidates_move_with_the_part():
+    import numpy as np
+    from pipeline.toolpath import Part
+    square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
+    tick = np.array([[5, 0], [5, 2]], float)
+    part = Part("P", square, meta={"marks": [tick], "split_candidates": [tick]})
+    moved = part.transformed(90.0, 100.0, 0.0)
+    for key in ("marks", "split_candidates"):
+        np.testing.assert_allclose(moved.meta[key][0], [[100, 5], [98, 5]], atol=1e-12)
