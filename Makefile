@@ -8,7 +8,10 @@ CONFIG ?= hood.yaml
 OUT ?=
 Q ?=
 
-.PHONY: help setup fabricate test bench clean libusb
+SCAN ?=
+SCALE ?=
+
+.PHONY: help setup fabricate test bench clean libusb scan-check scans models
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
@@ -27,6 +30,16 @@ libusb:  ## the system library libusb-1.0 (pyusb and open3d load it)
 
 fabricate: setup  ## run the pipeline: make fabricate CONFIG=hood.yaml [OUT=dir] [Q=1]
 	@$(PYTHON) -m pipeline.cli fabricate "$(CONFIG)" $(if $(OUT),--out "$(OUT)") $(if $(Q),-q)
+
+scan-check: setup  ## E_D of a scan: make scan-check CONFIG=hood.yaml SCAN=scans/hood.ply [OUT=dir] [SCALE=1000]
+	@test -n "$(SCAN)" || { echo "scan-check: give SCAN=path/to/scan.ply" >&2; exit 2; }
+	@$(PYTHON) -m pipeline.cli scan-check "$(CONFIG)" "$(SCAN)" $(if $(OUT),--out "$(OUT)") $(if $(SCALE),--scale $(SCALE)) $(if $(Q),-q)
+
+scans: setup  ## regenerate the sample scans in scans/ (from out/hood/assembled.ply when present)
+	@$(PYTHON) -m pipeline.scan_samples
+
+models: setup  ## regenerate configs/surfaces/*.json and previews in out/models/
+	@$(PYTHON) tools/make_surface_models.py --preview out/models
 
 test: setup  ## the whole test suite
 	@$(PYTHON) -m pytest -q

@@ -1,6 +1,7 @@
 """Command line: thin wrappers, one library call each. Errors become one line and an exit status.
 
     python -m pipeline.cli fabricate CONFIG [--out DIR] [-q]
+    python -m pipeline.cli scan-check CONFIG SCAN [--out DIR] [--scale S] [-q]
     python -m pipeline.cli config CONFIG          # print the resolved config with defaults
 """
 from __future__ import annotations
@@ -34,6 +35,16 @@ def _show_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scan_check(args: argparse.Namespace) -> int:
+    from .progress import Console
+    from .scan_report import scan_check
+
+    console = Console(quiet=args.quiet)
+    report = scan_check(args.config, args.scan, args.out, console, scale=args.scale)
+    console.info(f"wrote {report['out_dir']}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="pipeline", description="Principal strips fabrication pipeline")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -42,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
     fab.add_argument("--out", help="output folder (default out/<config name>/)")
     fab.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     fab.set_defaults(func=_fabricate)
+    scan = sub.add_parser("scan-check", help="localise a scan of the built object against the CAD; E_D (paper 5.3)")
+    scan.add_argument("config", help="the job config whose surface was built")
+    scan.add_argument("scan", help="scan file: PLY, PCD, XYZ/PTS text, or a mesh")
+    scan.add_argument("--out", help="output folder (default out/<config name>-scan/)")
+    scan.add_argument("--scale", type=float, default=1.0, help="multiply scan coordinates (1000 for metres)")
+    scan.add_argument("-q", "--quiet", action="store_true")
+    scan.set_defaults(func=_scan_check)
     show = sub.add_parser("config", help="print the config with every default filled in")
     show.add_argument("config")
     show.set_defaults(func=_show_config)

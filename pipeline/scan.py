@@ -1186,30 +1186,32 @@ def e_d(signed_mm: np.ndarray, diag_mm: float) -> dict:
 
 def stray_points(points: np.ndarray, signed_mm: np.ndarray, voxel_mm: float, *,
                  tol: ScanTolerances = TOL) -> tuple[np.ndarray, float]:
-    """(mask (n,) of stray points, threshold in mm): points among the largest |d| whose signed
-    distance differs from the median of their `tol.stray_neighbors` neighbours' by more than
-    the threshold. A real deviation of the built object is smooth, so its neighbours share
-    it; an outlier close to the surface does not. The threshold is `tol.stray_sigmas` robust
-    standard deviations of that difference over an even subsample (the scanner noise), and at
-    least `tol.stray_min_voxels` voxels."""
+    """(mask (n,) of stray points, threshold in mm): points among the largest |d| whose |d|
+    differs from the median |d| of their `tol.stray_neighbors` neighbours by more than the
+    threshold. A real deviation of the built object is smooth, so its neighbours share it; an
+    outlier close to the surface does not. |d| rather than d: past the edge of an open surface
+    the sign of d flips with the noise (the offset is tangent there) while |d| stays smooth,
+    and E_D only sees |d|. The threshold is `tol.stray_sigmas` robust standard deviations of
+    that difference over an even subsample (the scanner noise), and at least
+    `tol.stray_min_voxels` voxels."""
     from scipy.spatial import cKDTree
     n = points.shape[0]
     mask = np.zeros(n, bool)
     k = tol.stray_neighbors
     if n <= 4 * k:
         return mask, math.inf
+    a = np.abs(signed_mm)
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
     sub = np.unique(np.linspace(0, n - 1, min(n, 20_000)).astype(np.int64))
     _, nb = tree.query(points[sub], k=k + 1, workers=-1)
-    resid = signed_mm[sub] - np.median(signed_mm[nb[:, 1:]], axis=1)
+    resid = a[sub] - np.median(a[nb[:, 1:]], axis=1)
     sigma = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
     threshold = max(tol.stray_sigmas * sigma, tol.stray_min_voxels * voxel_mm)
-    a = np.abs(signed_mm)
     cand = np.flatnonzero(a >= np.percentile(a, tol.stray_candidates_quantile))
     for start in range(0, cand.size, tol.chunk):
         c = cand[start:start + tol.chunk]
         _, nb = tree.query(points[c], k=k + 1, workers=-1)
-        mask[c] = np.abs(signed_mm[c] - np.median(signed_mm[nb[:, 1:]], axis=1)) > threshold
+        mask[c] = a[c] - np.median(a[nb[:, 1:]], axis=1) > threshold
     return mask, threshold
 
 

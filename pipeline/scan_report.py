@@ -101,9 +101,7 @@ def scan_check(config_name: str | Path, scan_path: str | Path, out_dir: str | Pa
     del close
     far = np.abs(signed) > tol.far_fraction * diag
     stray, stray_mm = S.stray_points(points, signed, voxel, tol=tol)
-    # a point past the CAD's edge is a real discrepancy (a bigger object, or a pose that slid),
-    # never a stray point, though its distance to the edge curve jumps between neighbours
-    stray &= ~far & ~past_edge
+    stray &= ~far
     measured = signed[~far & ~stray]
     fitness, rmse = S.inlier_stats(signed, reg.icp.max_corr_mm)
     cover = S.coverage(points, cad)

@@ -165,8 +165,12 @@ def truth_e_d(true_signed_mm: np.ndarray, diag_mm: float) -> dict | None:
     return {k: fig[k] for k in ("e_d_max_pct", "e_d_ave_pct", "e_d_p95_pct", "e_d_max_mm", "e_d_ave_mm")}
 
 
-def make_sample(spec: SampleSpec, out_dir: Path = SCANS_DIR, *, points: int | None = None) -> tuple[Path, Path]:
-    """Write `<name>.ply` (binary, float32 x y z) and `<name>.truth.json` into out_dir."""
+def make_sample(spec: SampleSpec, out_dir: Path = SCANS_DIR, *, points: int | None = None,
+                assembled: Path | None = None) -> tuple[Path, Path]:
+    """Write `<name>.ply` (binary, float32 x y z) and `<name>.truth.json` into out_dir.
+
+    The points come from `assembled` (default `<job out>/assembled.ply` of the sample's config)
+    when that file exists, else from the CAD surface."""
     from .chain import default_out_dir
     from .config import load_config
     from .scan_report import save_ply
@@ -177,7 +181,9 @@ def make_sample(spec: SampleSpec, out_dir: Path = SCANS_DIR, *, points: int | No
     cfg, config_path = load_config(spec.config)
     surf = surface_stage(cfg)
     diag = surf.bbox_diag_mm
-    assembled = (cfg.output.dir or default_out_dir(config_path)) / "assembled.ply"
+    if assembled is None:
+        assembled = (cfg.output.dir or default_out_dir(config_path)) / "assembled.ply"
+    assembled = Path(assembled)
     base = None
     if assembled.is_file():
         base = S.read_scan(assembled).points
@@ -234,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(SCANS_DIR), help="folder for the samples (default scans/)")
     parser.add_argument("--points", type=int, default=None, help="points per sample (default 50000)")
     parser.add_argument("--only", nargs="*", default=None, help="names of the samples to make")
+    parser.add_argument("--assembled", default=None,
+                        help="assembled.ply to scan instead of <job out>/assembled.ply (hood samples)")
     args = parser.parse_args(argv)
     names = {s.name for s in SAMPLES}
     unknown = sorted(set(args.only or ()) - names)
@@ -244,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
         for spec in SAMPLES:
             if args.only and spec.name not in args.only:
                 continue
-            ply, truth = make_sample(spec, Path(args.out), points=args.points)
+            use = Path(args.assembled) if args.assembled and spec.config == "hood.yaml" else None
+            ply, truth = make_sample(spec, Path(args.out), points=args.points, assembled=use)
             print(f"wrote {ply} and {truth.name}", file=sys.stderr)
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
