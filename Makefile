@@ -11,7 +11,16 @@ Q ?=
 SCAN ?=
 SCALE ?=
 
-.PHONY: help setup fabricate test bench clean libusb scan-check scans models
+JOB ?=
+PORT ?=
+USB ?=
+SHEET ?=
+ALL ?=
+FROM ?=
+DRY_RUN ?=
+MACHINE ?=
+
+.PHONY: help setup fabricate test bench clean libusb scan-check scans models cut devices
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
@@ -40,6 +49,13 @@ scans: setup  ## regenerate the sample scans in scans/ (from out/hood/assembled.
 
 models: setup  ## regenerate configs/surfaces/*.json and previews in out/models/
 	@$(PYTHON) tools/make_surface_models.py --preview out/models
+
+cut: setup  ## stream a job: make cut JOB=out/hood PORT=/dev/ttyUSB0|USB=vid:pid [SHEET=n|ALL=1] [FROM=n] [DRY_RUN=1]
+	@test -n "$(JOB)" || { echo "cut: give JOB=out/<config> (a job folder) or one sheet's file" >&2; exit 2; }
+	@$(PYTHON) -m machines.jobs cut "$(JOB)" $(if $(PORT),--port "$(PORT)") $(if $(USB),--usb "$(USB)") $(if $(SHEET),--sheet $(SHEET)) $(if $(ALL),--all) $(if $(FROM),--from $(FROM)) $(if $(DRY_RUN),--dry-run) $(if $(MACHINE),--machine "$(MACHINE)")
+
+devices: setup  ## list serial ports and connected USB cutters
+	@$(PYTHON) -m machines.jobs devices
 
 test: setup  ## the whole test suite
 	@$(PYTHON) -m pytest -q

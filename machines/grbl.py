@@ -23,7 +23,7 @@ from machines.errors import (Aborted, DeviceBusy, DeviceDisconnected, DeviceTime
 from machines.transport import LineSplitter, StopSwitch, Timeouts, Transport
 
 RX_BUFFER_BYTES = 127        # of the 128-byte ring buffer (one slot always stays empty)
-LINE_MAX = 80                # GRBL's line buffer, in characters without the LF
+LINE_MAX = 80                # GRBL's line buffer (it keeps 79 characters, spaces dropped)
 STATUS_PERIOD_S = 0.2        # `?` at most 5 times a second (the interface docs' advice)
 POSITION_TOL_MM = 0.02       # a status position on a segment (3 decimals, 80 steps/mm)
 STATUS, HOLD, START, RESET = b"?", b"!", b"~", b"\x18"
@@ -99,8 +99,13 @@ class Status:
 
     def stopped(self) -> bool:
         """Motion has stopped: hold complete, idle, alarm or check mode."""
-        return self.state in ("Idle", "Alarm", "Check", "Sleep") or (self.state in ("Hold", "Door")
-                                                                     and self.sub == 0)
+        return self.state in ("Idle", "Alarm", "Check", "Sleep") or self.held()
+
+    def held(self) -> bool:
+        """A feed hold has taken effect (GRBL 1.1 enters Hold even from Idle) or an alarm
+        stopped everything: the position is where the machine stopped."""
+        return self.state in ("Alarm", "Sleep") or (self.state in ("Hold", "Door")
+                                                   and self.sub == 0)
 
 
 @dataclass(frozen=True)
@@ -149,6 +154,7 @@ class GrblLink:
                  log: Callable[[str], None] = lambda msg: None):
         self.transport, self.timeouts, self.log = transport, timeouts, log
         self._split = LineSplitter()
+        self._backlog: deque[Reply] = deque()   # read but not yet handed out
         self._wco = (0.0, 0.0, 0.0)
         self.version: str | None = None
         self.status: Status | None = None
@@ -175,23 +181,41 @@ class GrblLink:
             return STATUS_PERIOD_S
         return wait
 
+    def next_reply(self, timeout: float) -> Reply | None:
+        """The next reply, in order, waiting up to `timeout` s for one; None if none came.
+        Status reports update `status` as they are handed out, so state follows the stream."""
+        if not self._backlog:
+            self._read(timeout)
+        if not self._backlog:
+            return None
+        reply = self._backlog.popleft()
+        if reply.kind == "status":
+            self._track(reply)
+        return reply
+
     def replies(self, timeout: float) -> list[Reply]:
+        """Every reply that is there, or that comes within `timeout` s."""
+        out, reply = [], self.next_reply(timeout)
+        while reply is not None:
+            out.append(reply)
+            reply = self.next_reply(0.0)
+        return out
+
+    def _read(self, timeout: float) -> None:
         data = self.transport.read(timeout)
         if not data:
-            return []
+            return
         self.last_rx = time.monotonic()
-        out = []
         for raw in self._split.feed(data):
+            if not raw.strip():
+                continue                       # GRBL puts an empty line before its banner
             reply = classify(raw)
             if reply.kind == "other":
                 self.noise += 1
                 if reply.text:
                     self.log(f"ignored reply {reply.text!r}")
-                continue
-            if reply.kind == "status":
-                self._track(reply)
-            out.append(reply)
-        return out
+            else:
+                self._backlog.append(reply)
 
     def _track(self, reply: Reply) -> None:
         f = reply.fields
@@ -202,7 +226,8 @@ class GrblLink:
         state, _, sub = f["state"].partition(":")
         bf = f.get("Bf")
         self.status = Status(state, int(sub) if sub.isdigit() else None, wpos,
-                             int(bf[0]) if bf else None, int(bf[1]) if bf and len(bf) > 1 else None)
+                             int(bf[0]) if bf else None,
+                             int(bf[1]) if bf and len(bf) > 1 else None)
         self.status_time = time.monotonic()
 
     # -- request/response (never during a stream)
@@ -212,42 +237,54 @@ class GrblLink:
         deadline = time.monotonic() + (timeout or self.timeouts.reply_s)
         got: list[Reply] = []
         while time.monotonic() < deadline:
-            for reply in self.replies(0.05):
-                if reply.kind == "ok":
-                    return got
-                if reply.kind == "error":
-                    raise StreamFault(f"GRBL refused {line!r}: error:{reply.code} "
-                                      f"({meaning('error', reply.code)})",
-                                      text=line, code=f"error:{reply.code}",
-                                      meaning=meaning("error", reply.code))
-                if reply.kind == "alarm":
-                    raise StreamFault(f"GRBL ALARM:{reply.code} ({meaning('alarm', reply.code)})",
-                                      code=f"ALARM:{reply.code}", meaning=meaning("alarm", reply.code))
-                got.append(reply)
+            reply = self.next_reply(0.05)
+            if reply is None:
+                continue
+            if reply.kind == "ok":
+                return got
+            if reply.kind == "error":
+                raise StreamFault(f"GRBL refused {line!r}: error:{reply.code} "
+                                  f"({meaning('error', reply.code)})",
+                                  text=line, code=f"error:{reply.code}",
+                                  meaning=meaning("error", reply.code))
+            if reply.kind == "alarm":
+                text = meaning("alarm", reply.code)
+                raise StreamFault(f"GRBL ALARM:{reply.code} ({text})",
+                                  code=f"ALARM:{reply.code}", meaning=text)
+            got.append(reply)
         raise DeviceTimeout(f"{self.transport.name}: no ok from GRBL for {line!r} within "
                             f"{timeout or self.timeouts.reply_s:.0f} s")
 
-    def query_status(self, timeout: float = 2.0) -> Status:
-        """A fresh status report (asked again if GRBL drops a `?`, as during a reset)."""
+    def query_status(self, timeout: float = 2.0,
+                     on_reply: Callable[[Reply], None] = lambda reply: None) -> Status:
+        """A fresh status report (asked again if GRBL drops a `?`, as during a reset); other
+        replies meanwhile go to `on_reply`."""
         self.status = None
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            wait = self.poll_status()
-            self.replies(min(wait, 0.05))
+            reply = self.next_reply(min(self.poll_status(), 0.05))
+            if reply is not None and reply.kind != "status":
+                on_reply(reply)
             if self.status is not None:
                 return self.status
-        raise DeviceTimeout(f"{self.transport.name}: no status report from GRBL within {timeout:.1f} s "
-                            f"(wrong port or baud rate, or not a GRBL controller?)")
+        raise DeviceTimeout(f"{self.transport.name}: no status report from GRBL within "
+                            f"{timeout:.1f} s (wrong port or baud rate, or not a GRBL controller?)")
 
-    def wait_banner(self, timeout: float) -> bool:
+    def wait_banner(self, timeout: float,
+                    on_reply: Callable[[Reply], None] = lambda reply: None) -> bool:
+        """Wait for GRBL's banner; replies before it go to `on_reply`. False on timeout."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for reply in self.replies(0.05):
-                if reply.kind == "banner":
-                    self.version = _BANNER.fullmatch(reply.text).group(1)
-                    self.log(f"banner {reply.text}")
-                    self._settle()
-                    return True
+            reply = self.next_reply(0.05)
+            if reply is None:
+                continue
+            if reply.kind != "banner":
+                on_reply(reply)
+                continue
+            self.version = _BANNER.fullmatch(reply.text).group(1)
+            self.log(f"banner {reply.text}")
+            self._settle()
+            return True
         return False
 
     def _settle(self, quiet_s: float = 0.05) -> None:
@@ -259,7 +296,7 @@ class GrblLink:
             for reply in got:
                 self.log(f"after banner: {reply.text}")
 
-    def connect(self) -> str:
+    def connect(self, *, allow_alarm: bool = False) -> str:
         """Wait for a banner; if the board did not reboot (DTR untouched), check it is idle and
         soft-reset it into a known state. Returns GRBL's version ('1.1h')."""
         if not self.wait_banner(self.timeouts.banner_s):
@@ -268,13 +305,15 @@ class GrblLink:
                 raise DeviceBusy(f"{self.transport.name}: GRBL is busy ({status.state}): another "
                                  f"sender may be running a job; stop it first")
             self.realtime(RESET)
-            if not self.wait_banner(self.timeouts.banner_s):
+            if not self.wait_banner(self.timeouts.reset_s):
                 raise DeviceTimeout(f"{self.transport.name}: GRBL did not answer a soft reset "
-                                    f"with its banner within {self.timeouts.banner_s:.1f} s")
+                                    f"with its banner within {self.timeouts.reset_s:.1f} s")
         status = self.query_status()
-        if status.state == "Alarm":
-            raise DeviceBusy(f"{self.transport.name}: GRBL is in alarm (locked): home it with $H, or "
-                             f"unlock with $X only if you know the position is still right")
+        if status.state == "Alarm" and not allow_alarm:
+            tool = f"python -m machines.jobs grbl --port {self.transport.name}"
+            raise DeviceBusy(f"{self.transport.name}: GRBL is in alarm (locked): home it "
+                             f"(`{tool} --home`), or unlock it (`{tool} --unlock`) only if you "
+                             f"know the position is still right")
         return self.version or "?"
 
     def settings(self) -> dict[int, str]:
@@ -291,14 +330,14 @@ class GrblLink:
         if laser_mode and _num(values.get(32)) != 1:
             raise SettingsMismatch(
                 f"GRBL $32={values.get(32, '?')}: laser mode is off, so the laser would stay on "
-                f"during G0 moves and at stops; set $32=1 once with "
-                f"`python -m machines.jobs settings --port {self.transport.name} 32=1` (nothing was sent)")
+                f"during G0 moves and at stops; set $32=1 once with `python -m machines.jobs "
+                f"grbl --port {self.transport.name} 32=1` (nothing was sent)")
         return values
 
     def check_mode(self, on: bool) -> None:
         """$C toggles check mode; leaving it soft-resets GRBL (its banner follows)."""
         self.request("$C")
-        if not on and not self.wait_banner(self.timeouts.banner_s):
+        if not on and not self.wait_banner(self.timeouts.reset_s):
             raise DeviceTimeout(f"{self.transport.name}: no banner after leaving check mode")
 
 
@@ -359,9 +398,10 @@ def prepare_gcode(text: str) -> list[GLine]:
         line = strip_line(raw)
         if not line:
             continue
-        if len(line) > LINE_MAX:
-            raise LineTooLong(f"line {number}: {len(line)} characters, but GRBL's line buffer holds "
-                              f"{LINE_MAX}; split it (nothing was sent)")
+        kept = len(line.replace(" ", "").replace("\t", ""))     # what GRBL stores of it
+        if len(line) > LINE_MAX or kept > LINE_MAX - 1:
+            raise LineTooLong(f"line {number}: {len(line)} characters, but GRBL's line buffer "
+                              f"holds {LINE_MAX}; split it (nothing was sent)")
         if not line.isascii():
             raise JobError(f"line {number}: non-ASCII characters in {line!r} (nothing was sent)")
         new_modal, end, motion, sync, dwell = _step(line.upper(), modal, pos, g92)
@@ -501,6 +541,7 @@ class GrblStreamer:
         self._idle_since: float | None = None
         self._sent_at = 0.0
         self._planner_total = 0
+        self._ran_after: tuple[int, int] | None = None
 
     # -- main loop
     def run(self) -> StreamResult:
@@ -512,9 +553,10 @@ class GrblStreamer:
                     if self.stop is not None and self.stop.requested:
                         self._interrupted()
                     nxt = self._fill(nxt)
-                    wait = self.link.poll_status()
-                    for reply in self.link.replies(min(wait, 0.05)):
+                    reply = self.link.next_reply(min(self.link.poll_status(), 0.05))
+                    while reply is not None:         # one at a time: a fault leaves the rest
                         self._on_reply(reply)
+                        reply = self.link.next_reply(0.0)
                     self._watchdog()
                 except KeyboardInterrupt:
                     self._interrupted()
@@ -613,7 +655,7 @@ class GrblStreamer:
 
     def _idle_now(self) -> bool:
         """After the last ok: one status poll; True once the planner's moves are done."""
-        status = self.link.query_status(self.link.timeouts.reply_s)
+        status = self.link.query_status(self.link.timeouts.reply_s, self._on_reply)
         if status.state == "Idle":
             self._done_moves = len(self._acked_moves)
             return True
@@ -649,17 +691,19 @@ class GrblStreamer:
             held_at = time.monotonic()
             deadline = held_at + self.link.timeouts.hold_s
             while time.monotonic() < deadline:
-                for reply in self.link.replies(min(self.link.poll_status(), 0.02)):
+                reply = self.link.next_reply(min(self.link.poll_status(), 0.02))
+                if reply is not None:
                     self._on_reply(reply)
                 st = self.link.status
-                if st is not None and self.link.status_time > held_at and st.stopped():
+                if st is not None and self.link.status_time > held_at and st.held():
                     status = st
                     break
             self.link.realtime(RESET)
+            # replies sent before the reset still arrive (and count); then the banner
+            if not self.link.wait_banner(self.link.timeouts.reset_s, self._on_reply):
+                self.link.log("no banner after the soft reset")
             self._inflight.clear()      # what was still in GRBL's RX buffer is flushed unread
             self._bytes = 0
-            if not self.link.wait_banner(self.link.timeouts.banner_s):
-                self.link.log("no banner after the soft reset")
         except (DeviceTimeout, DeviceDisconnected) as exc:
             self.link.log(f"could not confirm the stop: {exc}")
         return status
@@ -668,14 +712,19 @@ class GrblStreamer:
         status = self._stop() if kind != "reset" else self.link.status
         resume = self._resume(status, line if kind == "error" else None)
         where = line or self._line_at(resume.line)
-        ref = f"line {where.number}: {where.text!r}" if where and where.number else "the job"
+        ref = (f"line {where.number}: {where.text!r}" if where and where.number else
+               f"the resume preamble's {where.text!r}" if where else "the job")
         if kind == "error":
             code_s, text = f"error:{code}", meaning("error", code)
-            msg = f"GRBL {code_s} on {ref}: {text}. Stopped (feed hold, soft reset)"
+            msg = f"GRBL {code_s} on {ref}: {text.rstrip('.')}. Stopped (feed hold, soft reset)"
+            if self._ran_after:
+                msg += (f"; GRBL had already run lines {self._ran_after[0]}-{self._ran_after[1]} "
+                        f"after it, which will run again")
         elif kind == "alarm":
             code_s = f"ALARM:{code}" if code is not None else "Alarm"
             text = meaning("alarm", code) if code is not None else "GRBL entered the alarm state"
-            msg = f"GRBL {code_s} while running {ref}: {text} Stopped; clear it ($H or $X) first"
+            msg = (f"GRBL {code_s} while running {ref}: {text.rstrip('.')}. Stopped; clear it "
+                   f"($H or $X) first")
         elif kind == "reset":
             code_s, text = "reset", "GRBL printed its banner again: it rebooted"
             msg = (f"GRBL reset itself during {ref} (power, a DTR pulse, or the reset button); the "
@@ -684,8 +733,9 @@ class GrblStreamer:
             code_s, text = "lost ok", "GRBL is idle but lines were never acknowledged"
             msg = (f"GRBL is idle but never acknowledged {ref} (a reply lost to line noise?); "
                    f"stopped")
-        raise StreamFault(msg, line=where.number if where else None, text=where.text if where else "",
-                          code=code_s, meaning=text, resume=resume)
+        raise StreamFault(msg, line=where.number if where else None,
+                          text=where.text if where else "", code=code_s, meaning=text,
+                          resume=resume)
 
     # -- where to go on
     def _line_at(self, number: int) -> GLine | None:
@@ -724,8 +774,13 @@ class GrblStreamer:
                         line = None               # every pending move had finished
         if line is None:
             line = first_unacked
-        if error_line is not None and (line is None or error_line.number < line):
-            line, position = error_line.number, None
+        if error_line is not None and error_line.number and (line is None
+                                                             or error_line.number < line):
+            last_ran = (line - 1 if position is None else line) if line else self.items[-1].number
+            if last_ran > error_line.number:
+                # GRBL kept running what was in its buffer (the interface docs' "reservation")
+                self._ran_after = (error_line.number + 1, last_ran)
+            line, position = error_line.number, None       # a refused line ran nothing
         if line is None:     # everything was acknowledged and finished
             line = self.items[-1].number + 1 if self.items else 1
         return Resume(line, position, self.sheet)

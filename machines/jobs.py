@@ -4,7 +4,8 @@
     python -m machines.jobs cut out/hood --usb 0b4d:1137        (or no --usb: the profile's ids)
     python -m machines.jobs cut out/hood --port sim             (a simulated device, for a try)
     python -m machines.jobs devices
-    python -m machines.jobs settings --port /dev/ttyUSB0 32=1   (GRBL settings, one at a time)
+    python -m machines.jobs grbl --port /dev/ttyUSB0 32=1       (GRBL settings, one at a time;
+                                                                --home, --unlock after an alarm)
 
 A job is a folder written by the output stage (<job>/sheets/sheet_NN.<ext>, <job>/report.json
 whose "machine" names the profile) or one sheet's file. Lines are the file's lines for G-code
@@ -139,63 +140,80 @@ def _ask(prompt: str) -> str:
 def _stream_sheet(path: Path, profile: MachineProfile, *, transport, from_line: int | None,
                   position, dry_run: bool, timeouts: Timeouts, log, stop: StopSwitch,
                   interactive: bool, sheet_label: str) -> str:
-    """Streams one sheet; returns a one-line summary. Raises MachineError on faults."""
-    progress = Progress(path.name)
-    on_interrupt = (lambda: _ask("\npaused: [r]esume or [a]bort? ") == "r") if interactive else (
-        lambda: False)
-    common = dict(on_progress=progress, on_interrupt=on_interrupt, stop=stop, sheet=sheet_label)
-    if profile.dialect == "gcode":
-        from machines.grbl import GrblLink, GrblStreamer, meaning, prepare_gcode, resume_preamble
-        lines = prepare_gcode(path.read_text(encoding="ascii", errors="replace"))
-        link = GrblLink(transport, timeouts=timeouts, log=log)
-        log(f"GRBL {link.connect()} on {transport.name}")
-        link.check_settings(laser_mode=profile.laser_mode_required)
-        if dry_run:
-            link.check_mode(True)
-            result = GrblStreamer(link, lines, check=True, **common).run()
-            link.check_mode(False)
-            for number, code in result.errors:
-                text = next(g.text for g in lines if g.number == number)
-                print(f"{path.name}:{number}: error:{code} {meaning('error', code)} [{text}]",
-                      file=sys.stderr)
-            if result.errors:
-                number, code = result.errors[0]
-                raise StreamFault(f"check mode: GRBL would refuse {len(result.errors)} line(s), "
-                                  f"the first is line {number} (error:{code})", line=number,
-                                  code=f"error:{code}", meaning=meaning("error", code))
-            return f"check mode: all {len(lines)} lines accepted"
-        start, preamble = 0, []
-        if from_line and from_line > 1:
-            start, preamble = resume_preamble(lines, from_line, position)
-            log(f"resume preamble: {preamble}")
-        result = GrblStreamer(link, lines, start=start, preamble=preamble, **common).run()
-        progress.finish(f"{len(result.acked)} lines acknowledged")
-        return f"{len(result.acked)} lines acknowledged, {result.noise} noise lines ignored"
+    """Streams one sheet; returns its one-line summary. Raises MachineError on faults."""
+    gcode = profile.dialect == "gcode"
+    progress = Progress(path.name, unit="lines" if gcode else "commands")
+    ask = lambda: _ask("\npaused: [r]esume or [a]bort? ") == "r"      # noqa: E731
+    common = dict(on_progress=progress, on_interrupt=ask if interactive else (lambda: False),
+                  stop=stop, sheet=sheet_label)
+    args = dict(transport=transport, from_line=from_line, dry_run=dry_run, timeouts=timeouts,
+                log=log, progress=progress, common=common)
+    if gcode:
+        return _stream_gcode(path, profile, position=position, **args)
+    return _stream_commands(path, profile, **args)
+
+
+def _stream_gcode(path, profile, *, transport, from_line, position, dry_run, timeouts, log,
+                  progress, common) -> str:
+    from machines.grbl import GrblLink, GrblStreamer, meaning, prepare_gcode, resume_preamble
+    lines = prepare_gcode(path.read_text(encoding="ascii", errors="replace"))
+    link = GrblLink(transport, timeouts=timeouts, log=log)
+    log(f"GRBL {link.connect()} on {transport.name}")
+    link.check_settings(laser_mode=profile.laser_mode_required)
+    if dry_run:                              # GRBL's check mode: parsed, nothing moves
+        link.check_mode(True)
+        result = GrblStreamer(link, lines, check=True, **common).run()
+        link.check_mode(False)
+        for number, code in result.errors:
+            text = next(g.text for g in lines if g.number == number)
+            print(f"{path.name}:{number}: error:{code} {meaning('error', code)} [{text}]",
+                  file=sys.stderr)
+        if result.errors:
+            progress.finish("check mode done")
+            number, code = result.errors[0]
+            raise StreamFault(f"check mode: GRBL would refuse {len(result.errors)} line(s), "
+                              f"the first is line {number} (error:{code})", line=number,
+                              code=f"error:{code}", meaning=meaning("error", code))
+        return progress.finish(f"check mode: GRBL accepts all {len(lines)} lines")
+    start, preamble = 0, []
+    if from_line and from_line > 1:
+        start, preamble = resume_preamble(lines, from_line, position)
+        log(f"resume preamble: {preamble}")
+    result = GrblStreamer(link, lines, start=start, preamble=preamble, **common).run()
+    noise = f", {result.noise} noise lines ignored" if result.noise else ""
+    return progress.finish(f"{len(result.acked)} lines acknowledged{noise}")
+
+
+def _stream_commands(path, profile, *, transport, from_line, dry_run, timeouts, log, progress,
+                     common) -> str:
+    """HPGL or CAMM-GL over serial, GPGL or CAMM-GL over USB."""
+    from machines.hpgl_stream import HpglStreamer, estimate_seconds
+    from machines.usb_cutter import UsbCutterStreamer, resume_preamble, split_commands
     data = path.read_bytes()
-    from machines.usb_cutter import resume_preamble as cmd_preamble, split_commands
     commands = split_commands(data, "gpgl" if profile.dialect == "gpgl" else "hpgl")
     start = (from_line or 1) - 1
     if start >= len(commands):
         raise JobError(f"FROM={from_line}: {path.name} has {len(commands)} commands")
-    preamble = cmd_preamble(commands, start, profile.dialect) if start else []
+    preamble = resume_preamble(commands, start, profile.dialect) if start else []
     if dry_run:
-        from machines.hpgl_stream import estimate_seconds
         est = sum(estimate_seconds(commands[start:], profile)) if profile.dialect != "gpgl" else 0
-        return (f"dry run: {len(commands) - start} commands, {len(data)} bytes"
-                + (f", about {est / 60:.1f} min of cutting" if est else "") + "; nothing sent")
+        return progress.finish(f"dry run: {len(commands) - start} commands, {len(data)} bytes"
+                               + (f", about {est / 60:.1f} min of cutting" if est else "")
+                               + "; nothing sent")
+    kw = dict(start=start, preamble=preamble, timeouts=timeouts, log=log, **common)
     if isinstance(profile.transport, UsbSettings):
-        from machines.usb_cutter import UsbCutterStreamer
-        result = UsbCutterStreamer(transport, commands, profile, start=start, preamble=preamble,
-                                   timeouts=timeouts, log=log, **common).run()
-        progress.finish(f"{result.confirmed} commands confirmed")
-        return f"{result.confirmed} commands confirmed by the cutter"
-    from machines.hpgl_stream import HpglStreamer
-    result = HpglStreamer(transport, commands, profile, start=start, preamble=preamble,
-                          timeouts=timeouts, log=log, **common).run()
-    what = (f"{result.confirmed} commands confirmed" if result.answers else
-            f"{result.written} commands written (the plotter does not answer, so it may still be cutting)")
-    progress.finish(what)
-    return what
+        result = UsbCutterStreamer(transport, commands, profile, **kw).run()
+        return progress.finish(f"{result.confirmed} commands confirmed by the cutter")
+    result = HpglStreamer(transport, commands, profile, **kw).run()
+    if result.answers:
+        return progress.finish(f"{result.confirmed} commands confirmed")
+    return progress.finish(f"{result.written} commands written (the plotter does not answer, "
+                           f"so it may still be cutting)")
+
+
+def _fresh_line() -> str:
+    """A newline when a progress bar may be standing on the terminal's last line."""
+    return "\n" if sys.stderr.isatty() else ""
 
 
 def _resume_file(folder: Path) -> Path:
@@ -255,14 +273,13 @@ def cut(job: str, *, port: str | None, usb: str | None, sheet: int | None, all_s
                 log(f"{sheet_path.name}: {type(exc).__name__}: {exc}")
                 if exc.resume is not None:
                     _write_resume(folder, sheet_path.name, exc.resume, str(exc))
-                print(f"\ncut: {sheet_path.name}: {exc}", file=sys.stderr)
+                print(f"{_fresh_line()}cut: {sheet_path.name}: {exc}", file=sys.stderr)
                 return exc.exit_code
             except KeyboardInterrupt:
                 log(f"{sheet_path.name}: hard interrupt")
                 print("\ncut: interrupted; check the machine before the next job", file=sys.stderr)
                 return 130
             log(f"{sheet_path.name}: {summary}")
-            print(f"cut: {sheet_path.name}: {summary}", file=sys.stderr)
             from_line = None
             if not dry_run:
                 _resume_file(folder).unlink(missing_ok=True)
@@ -323,26 +340,33 @@ def devices(*, usb_backend=None) -> str:
     return "\n".join(out)
 
 
-def write_grbl_settings(port: str, values: dict[int, str], *, machine: str = "grbl_laser",
-                        timeouts: Timeouts = Timeouts()) -> int:
+def grbl_command(port: str, *, settings: dict[int, str], home: bool = False, unlock: bool = False,
+                 machine: str = "grbl_laser", timeouts: Timeouts = Timeouts()) -> int:
+    """Home ($H), unlock ($X) and write settings ($n=value, one at a time) on a GRBL board."""
     from machines.grbl import GrblLink
     from machines.serial_link import SerialTransport
     profile = load_profile(machine)
     try:
         with SerialTransport(port, profile.transport) as transport:
             link = GrblLink(transport, timeouts=timeouts)
-            link.connect()
-            link.write_settings(values)
-            print(f"settings: wrote {', '.join(f'${k}={v}' for k, v in values.items())}",
-                  file=sys.stderr)
+            link.connect(allow_alarm=True)
+            for command, wanted in (("$H", home), ("$X", unlock)):
+                if wanted:
+                    link.request(command, timeout=120.0 if command == "$H" else None)
+                    print(f"grbl: {command} done", file=sys.stderr)
+            link.write_settings(settings)
+            if settings:
+                print(f"grbl: wrote {', '.join(f'${k}={v}' for k, v in settings.items())}",
+                      file=sys.stderr)
     except MachineError as exc:
-        print(f"settings: {exc}", file=sys.stderr)
+        print(f"grbl: {exc}", file=sys.stderr)
         return exc.exit_code
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m machines.jobs", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m machines.jobs",
+                                     description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("cut", help="stream a job to a cutter or laser")
     c.add_argument("job")
@@ -355,20 +379,26 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--machine")
     c.add_argument("--no-input", action="store_true", help="never ask (as when not on a terminal)")
     sub.add_parser("devices", help="list serial ports and known USB cutters")
-    s = sub.add_parser("settings", help="write GRBL settings one at a time, e.g. 32=1")
-    s.add_argument("--port", required=True)
-    s.add_argument("--machine", default="grbl_laser")
-    s.add_argument("values", nargs="+", metavar="N=VALUE")
+    g = sub.add_parser("grbl", help="GRBL: --home, --unlock, settings N=VALUE (e.g. 32=1)")
+    g.add_argument("--port", required=True)
+    g.add_argument("--machine", default="grbl_laser")
+    g.add_argument("--home", action="store_true", help="run the homing cycle ($H)")
+    g.add_argument("--unlock", action="store_true", help="clear an alarm lock ($X)")
+    g.add_argument("values", nargs="*", metavar="N=VALUE")
     args = parser.parse_args(argv)
     if args.command == "devices":
         print(devices())
         return 0
-    if args.command == "settings":
+    if args.command == "grbl":
         try:
-            values = {int(k): v for k, _, v in (item.partition("=") for item in args.values)}
+            values = {int(k): v for k, eq, v in (item.partition("=") for item in args.values)
+                      if eq and v}
         except ValueError:
             parser.error("settings are N=VALUE, e.g. 32=1")
-        return write_grbl_settings(args.port, values, machine=args.machine)
+        if len(values) != len(args.values):
+            parser.error("settings are N=VALUE, e.g. 32=1")
+        return grbl_command(args.port, settings=values, home=args.home, unlock=args.unlock,
+                            machine=args.machine)
     interactive = not args.no_input and sys.stdin.isatty() and sys.stderr.isatty()
     return cut(args.job, port=args.port, usb=args.usb, sheet=args.sheet, all_sheets=args.all_sheets,
                from_line=args.from_line, dry_run=args.dry_run, machine=args.machine,

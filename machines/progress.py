@@ -21,10 +21,11 @@ def _clock(seconds: float) -> str:
 class Progress:
     """Call with (done, total, status) as the streamers do; `status` may be a GRBL Status."""
 
-    def __init__(self, label: str, *, stream: TextIO = sys.stderr, tty: bool | None = None,
-                 width: int = 24):
-        self.label, self.stream, self.width = label, stream, width
-        self.tty = stream.isatty() if tty is None else tty
+    def __init__(self, label: str, *, unit: str = "lines", stream: TextIO | None = None,
+                 tty: bool | None = None, width: int = 24):
+        self.label, self.unit, self.width = label, unit, width
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
         self._t0 = time.monotonic()
         self._window: deque[tuple[float, int]] = deque(maxlen=50)
         self._drawn = 0.0
@@ -51,7 +52,7 @@ class Progress:
             self.stream.flush()
         elif int(pct // 10) > self._decile:
             self._decile = int(pct // 10)
-            self.stream.write(f"{self.label}: {done}/{total} lines {pct:.0f}% "
+            self.stream.write(f"{self.label}: {done}/{total} {self.unit} {pct:.0f}% "
                               f"ETA {self.eta(done, total)}\n")
 
     def eta(self, done: int, total: int) -> str:
@@ -62,11 +63,14 @@ class Progress:
         rate = (d_b - d_a) / (t_b - t_a) if t_b > t_a else 0.0
         return _clock((total - done) / rate) if rate > 0 else "?"
 
-    def finish(self, message: str) -> None:
+    def finish(self, message: str) -> str:
+        """Replace the bar with one line: the message and the time taken; returns the line."""
+        line = f"{self.label}: {message} in {_clock(time.monotonic() - self._t0)}"
         if self.tty:
             self.stream.write("\r\x1b[K")
-        self.stream.write(f"{self.label}: {message} in {_clock(time.monotonic() - self._t0)}\n")
+        self.stream.write(line + "\n")
         self.stream.flush()
+        return line
 
 
 class JobLog:

@@ -86,8 +86,9 @@ class SerialTransport(Transport):
         try:
             while self._ser.out_waiting:
                 if time.monotonic() > deadline:
-                    raise DeviceTimeout(f"{self.name}: {self._ser.out_waiting} bytes still queued "
-                                        f"after {timeout:g} s (flow control held: paused or stuck?)")
+                    raise DeviceTimeout(f"{self.name}: {self._ser.out_waiting} bytes still "
+                                        f"queued after {timeout:g} s (flow control held: paused "
+                                        f"or stuck?)")
                 time.sleep(0.01)
         except (serial.SerialException, OSError) as exc:
             raise self._gone(exc) from None

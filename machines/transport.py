@@ -17,7 +17,8 @@ from machines.errors import DeviceTimeout
 @dataclass(frozen=True)
 class Timeouts:
     """Every wait on a device, in seconds, in one place (tests shorten them)."""
-    banner_s: float = 2.5      # GRBL: a banner after open (an Arduino boots in ~1.5 s) or reset
+    banner_s: float = 2.5      # GRBL: a banner after open (an Arduino boots in ~1.5 s)
+    reset_s: float = 5.0       # GRBL: its banner after a soft reset we sent
     reply_s: float = 10.0      # no byte at all from a device we keep polling
     write_s: float = 30.0      # one write held by flow control (XOFF, CTS low, USB NAK)
     hold_s: float = 20.0       # a feed hold decelerating to Hold:0

@@ -76,12 +76,14 @@ def split_long(cmd: bytes, limit: int, dialect: str) -> list[bytes]:
     if head.upper() not in (b"D", b"PD", b"PU", b"PA", b"PR"):
         raise MachineError(f"a {len(cmd)}-byte command does not fit a {limit}-byte USB chunk")
     vals = body.split(b",")
-    pieces, cur = [], []
+    pieces, cur, size = [], [], len(head) + len(tail)
     for x, y in zip(vals[0::2], vals[1::2]):
-        if cur and len(head) + len(tail) + sum(len(v) + 1 for v in cur) + len(x) + len(y) + 2 > limit:
+        pair = len(x) + len(y) + 2                      # the two values and their commas
+        if cur and size + pair > limit:
             pieces.append(head + b",".join(cur) + tail)
-            cur = []
+            cur, size = [], len(head) + len(tail)
         cur += [x, y]
+        size += pair
     pieces.append(head + b",".join(cur) + tail)
     return pieces
 
@@ -102,14 +104,16 @@ class UsbCutterStreamer:
                  on_progress: Callable[[int, int, object], None] = lambda *a: None,
                  on_interrupt: Callable[[], bool] = lambda: False, stop: StopSwitch | None = None,
                  sheet: str | None = None, log: Callable[[str], None] = lambda msg: None):
-        self.t, self.profile, self.timeouts, self.dialect = transport, profile, timeouts, profile.dialect
-        self.commands, self.start, self.sheet, self.stop, self.log = commands, start, sheet, stop, log
+        self.t, self.profile, self.timeouts = transport, profile, timeouts
+        self.dialect, self.commands, self.start = profile.dialect, commands, start
+        self.sheet, self.stop, self.log = sheet, stop, log
         self.on_progress, self.on_interrupt = on_progress, on_interrupt
         self.limit = min(USB_CHUNK_MAX, getattr(profile.transport, "chunk_bytes", USB_CHUNK_MAX))
         self.reply_s = getattr(profile.transport, "timeout_s", 5.0)
         items = [(0, c) for c in preamble] + [(start + i + 1, c)
                                              for i, c in enumerate(commands[start:])]
-        self.items = [(n, piece) for n, c in items for piece in split_long(c, self.limit, self.dialect)]
+        self.items = [(n, piece) for n, c in items
+                      for piece in split_long(c, self.limit, self.dialect)]
         self.total = len(commands) - start
         self.result = UsbResult()
         self._written = self._confirmed = start

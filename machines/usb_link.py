@@ -16,8 +16,9 @@ from machines.errors import (BackendMissing, DeviceBusy, DeviceDisconnected, Dev
 from machines.profiles import UsbSettings
 from machines.transport import Transport
 
-LIBUSB_HINT = ("libusb-1.0 is missing: install it (Debian/Ubuntu `sudo apt-get install libusb-1.0-0`, "
-               "Fedora `sudo dnf install libusb1`, macOS `brew install libusb`), or run `make setup`")
+LIBUSB_HINT = ("libusb-1.0 is missing: install it (Debian/Ubuntu `sudo apt-get install "
+               "libusb-1.0-0`, Fedora `sudo dnf install libusb1`, macOS `brew install libusb`), "
+               "or run `make setup`")
 
 
 def udev_hint(vendor_id: int) -> str:
@@ -86,8 +87,9 @@ class UsbTransport(Transport):
         usb.util.claim_interface(dev, self._intf)
 
         def bulk(direction):
-            return lambda ep: (usb.util.endpoint_direction(ep.bEndpointAddress) == direction and
-                               usb.util.endpoint_type(ep.bmAttributes) == usb.util.ENDPOINT_TYPE_BULK)
+            return lambda ep: (
+                usb.util.endpoint_direction(ep.bEndpointAddress) == direction
+                and usb.util.endpoint_type(ep.bmAttributes) == usb.util.ENDPOINT_TYPE_BULK)
         self._out = usb.util.find_descriptor(intf, custom_match=bulk(usb.util.ENDPOINT_OUT))
         self._in = usb.util.find_descriptor(intf, custom_match=bulk(usb.util.ENDPOINT_IN))
         if self._out is None:
@@ -133,7 +135,8 @@ def _usb_error(exc: usb.core.USBError, vendor_id: int) -> Exception:
         return DeviceBusy("the USB cutter is claimed by another program (close the vendor's "
                           "software or other senders)")
     if code in (errno.ENODEV, errno.EIO, errno.EPIPE, errno.ENOENT):
-        return DeviceDisconnected(f"the USB cutter went away ({exc}); check the cable and the power")
+        return DeviceDisconnected(f"the USB cutter went away ({exc}); check the cable and the "
+                                  f"power")
     return DeviceDisconnected(f"USB error: {exc}")
 
 
@@ -144,8 +147,9 @@ def list_usb(known: list[tuple[str, int, list[int]]], *, backend=None) -> list[s
         for name, vid, pids in known:
             for dev in usb.core.find(find_all=True, idVendor=vid, backend=backend):
                 if dev.idProduct in pids:
-                    lines.append(f"usb {vid:04x}:{dev.idProduct:04x}  bus {dev.bus} address "
-                                 f"{dev.address}  -> profile {name} (USB={vid:04x}:{dev.idProduct:04x})")
+                    ids = f"{vid:04x}:{dev.idProduct:04x}"
+                    lines.append(f"usb {ids}  bus {dev.bus} address {dev.address}  -> profile "
+                                 f"{name} (USB={ids})")
     except usb.core.NoBackendError:
         raise BackendMissing(LIBUSB_HINT) from None
     return lines

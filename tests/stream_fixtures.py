@@ -7,13 +7,31 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import threading
+import time
 from pathlib import Path
+
+import pytest
 
 from machines.profiles import load_profile
 from machines.transport import Timeouts
 
-FAST = Timeouts(banner_s=0.15, reply_s=2.0, write_s=2.0, hold_s=5.0, probe_s=0.3, move_s=5.0)
+FAST = Timeouts(banner_s=0.05, reply_s=2.0, write_s=2.0, hold_s=5.0, probe_s=0.3, move_s=5.0)
+
+
+@pytest.fixture(autouse=True)
+def no_leaks():
+    """Every simulator thread and pty (or socket) a test opened is closed when it ends."""
+    threads, fds = threading.active_count(), len(os.listdir("/proc/self/fd"))
+    yield
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and (threading.active_count() > threads
+                                           or len(os.listdir("/proc/self/fd")) > fds):
+        time.sleep(0.02)
+    assert threading.active_count() <= threads, [t.name for t in threading.enumerate()]
+    assert len(os.listdir("/proc/self/fd")) <= fds
 
 
 def profile(name: str, **transport):
@@ -25,8 +43,8 @@ def profile(name: str, **transport):
 # ---------------------------------------------------------------------------- G-code
 
 def _contour(cx: float, cy: float, r: float, n: int, phase: float = 0.0) -> list[tuple]:
-    return [(cx + r * math.cos(phase + 2 * math.pi * k / n), cy + r * math.sin(phase + 2 * math.pi * k / n))
-            for k in range(n + 1)]
+    angles = [phase + 2 * math.pi * k / n for k in range(n + 1)]
+    return [(cx + r * math.cos(a), cy + r * math.sin(a)) for a in angles]
 
 
 def gcode_job(parts: int = 3, points: int = 24, *, bad_line: str | None = None,
@@ -118,7 +136,8 @@ def uncovered(job: list[tuple], done: list[tuple], tol: float = 2e-3) -> list[tu
     def on(pt, s, e):
         ab = [b - a for a, b in zip(s, e)]
         l2 = sum(c * c for c in ab)
-        t = 0.0 if l2 == 0 else max(0.0, min(1.0, sum((p - a) * c for p, a, c in zip(pt, s, ab)) / l2))
+        t = sum((p - a) * c for p, a, c in zip(pt, s, ab)) / l2 if l2 else 0.0
+        t = max(0.0, min(1.0, t))
         return math.dist(pt, [a + t * c for a, c in zip(s, ab)]) <= tol
 
     missing = []
@@ -139,7 +158,8 @@ def hpgl_job(parts: int = 4, points: int = 16, *, one_line: bool = False) -> str
     """IN; SP1; VS; FS; per part PU to its start and one PD with all its points; a label; SP0."""
     cmds = ["IN;", "SP1;", "VS20;", "FS120;"]
     for p in range(parts):
-        pts = [(round(x * 40), round(y * 40)) for x, y in _contour(30 + 40 * p, 40, 10 + 2 * p, points)]
+        ring = _contour(30 + 40 * p, 40, 10 + 2 * p, points)
+        pts = [(round(x * 40), round(y * 40)) for x, y in ring]
         cmds.append(f"PU{pts[0][0]},{pts[0][1]};")
         cmds.append("PD" + ",".join(f"{x},{y}" for x, y in pts[1:]) + ";")
     cmds += ["PU400,4000;", "LBstrip 1\x03", "PU0,0;", "SP0;"]
@@ -201,6 +221,9 @@ def gpgl_path(data: bytes) -> list[tuple]:
     at, out = (0.0, 0.0), []
     for cmd in re.split(rb"\x03|\x1b.", data):
         cmd = cmd.strip()
+        if cmd == b"H":
+            out.append((False, at, (0.0, 0.0)))
+            at = (0.0, 0.0)
         if cmd[:1] in (b"M", b"D"):
             vals = [float(v) for v in cmd[1:].split(b",")]
             for y, x in zip(vals[0::2], vals[1::2]):

@@ -15,7 +15,8 @@ from machines.grbl import (ALARMS, ERRORS, RX_BUFFER_BYTES, GrblLink, GrblStream
 from machines.serial_link import SerialTransport
 from machines.sim.grbl import Faults, GrblSim
 from machines.transport import StopSwitch
-from tests.stream_fixtures import (FAST, gcode_job, gcode_path, long_gcode_job, profile,
+from tests.stream_fixtures import (no_leaks,  # noqa: F401 (autouse)
+                                   FAST, gcode_job, gcode_path, long_gcode_job, profile,
                                    same_path, sim_path, uncovered)
 
 LASER = profile("grbl_laser")
@@ -70,10 +71,17 @@ def test_naive_streaming_overflows_the_simulated_rx_buffer():
 def test_status_polls_at_most_five_times_a_second():
     lines = prepare_gcode(long_gcode_job(150, feed=600.0))
     with session(time_scale=0.2) as (sim, link):
+        sent, write = [], link.transport.write
+
+        def spy(data, timeout):
+            if data == b"?":
+                sent.append(time.monotonic())
+            return write(data, timeout)
+        link.transport.write = spy
         link.connect()
         GrblStreamer(link, lines).run()
-    gaps = [b - a for a, b in zip(sim.status_queries, sim.status_queries[1:])]
-    assert len(gaps) >= 3 and min(gaps) >= 0.2 - 0.015     # wire jitter: <= 127 bytes
+    gaps = [b - a for a, b in zip(sent, sent[1:])]
+    assert len(gaps) >= 3 and min(gaps) >= 0.2 and len(sim.status_queries) == len(sent)
 
 
 def test_line_over_80_characters_is_refused_before_sending():
@@ -81,8 +89,15 @@ def test_line_over_80_characters_is_refused_before_sending():
     prepare_gcode(long)                                # comments do not count
     with pytest.raises(LineTooLong, match="line 2"):
         prepare_gcode("G21\nG1 X1 Y1" + " " * 3 + "F" + "1" * 75)
+    longest, too_long = "G4P0." + "0" * 74, "G4P0." + "0" * 75   # 79 and 80 characters
+    prepare_gcode(longest)
     with pytest.raises(LineTooLong):
-        prepare_gcode("G1X" + "1" * 78)                # 81 characters GRBL would keep
+        prepare_gcode(too_long)                         # GRBL keeps 79: error:11
+    with session() as (sim, link):                      # the simulator agrees
+        link.connect()
+        link.request(longest)
+        link.send_line(too_long)
+        assert link.next_reply(2.0).text == "error:11"
 
 
 def test_laser_mode_off_is_refused_before_any_gcode():
@@ -105,7 +120,7 @@ def test_settings_are_written_one_at_a_time():
 
 
 def run_fault(sim_args, text=None, timeouts=FAST):
-    """Stream a job into a fault; (exception, lines, host's acked texts, sim's ok'd texts, moves)."""
+    """Stream a job into a fault: (exception, lines, host's acked, sim's ok'd, moves)."""
     text = text or gcode_job()
     lines = prepare_gcode(text)
     with session(timeouts, **sim_args) as (sim, link):
@@ -127,17 +142,21 @@ def resume_run(lines, resume: Resume):
 
 def test_error_on_a_line_stops_reports_and_resumes_exactly():
     text = gcode_job()
-    bad = [g for g in prepare_gcode(text) if g.motion == "G1"][30]
+    bad = [g for g in prepare_gcode(text) if g.motion == "G1"][40]
     exc, lines, acked, oked, moves = run_fault({"faults": Faults(error_on={bad.text: 33})}, text)
     assert isinstance(exc, StreamFault) and exc.exit_code == 4
     assert exc.line == bad.number and exc.text == bad.text and exc.code == "error:33"
-    assert exc.meaning == ERRORS[33] and ERRORS[33] in str(exc)
+    assert exc.meaning == ERRORS[33] and ERRORS[33].rstrip(".") in str(exc)
     assert exc.resume.line <= bad.number and f"FROM={exc.resume.line}" in str(exc)
     assert acked == oked and bad.text not in acked
     more = resume_run(lines, exc.resume)
     assert not uncovered(gcode_path(text), sim_path(moves + more))
-    # nothing was cut twice: the cut length equals the job's
-    assert cut_length(moves + more) == pytest.approx(cut_length_job(text), abs=1e-3)
+    after = {g.text for g in lines if g.number > bad.number}
+    if any(m.line in after for m in moves):
+        # GRBL ran on through its buffer before the hold: said so, and those lines run again
+        assert "had already run lines" in str(exc)
+    else:      # nothing was cut twice: the cut length equals the job's
+        assert cut_length(moves + more) == pytest.approx(cut_length_job(text), abs=1e-3)
 
 
 def cut_length(moves) -> float:
@@ -163,7 +182,7 @@ def test_alarm_stops_reports_meaning_and_resumes_after_unlock():
         with pytest.raises(StreamFault) as info:
             GrblStreamer(link, lines).run()
         exc = info.value
-        assert exc.code == "ALARM:1" and exc.meaning == ALARMS[1]
+        assert exc.code == "ALARM:1" and exc.meaning == ALARMS[1] and "Re-homing" in str(exc)
         assert exc.resume.line == target.number and exc.line == target.number
         link.request("$X")                     # the operator re-homes or unlocks
         sim.faults.alarm_on.clear()
@@ -231,10 +250,10 @@ def test_feed_hold_and_resume_keep_the_path():
         link.connect()
 
         def progress(done, total, status):
-            if done == 30 and "hold" not in sim.events:
+            if done == 30:
                 stop.requested = True
         GrblStreamer(link, lines, stop=stop, on_progress=progress, on_interrupt=lambda: True).run()
-    assert "hold" in sim.events and "resume" in sim.events
+        assert "hold" in sim.events and "resume" in sim.events
     assert same_path(sim_path(sim.moves), gcode_path(text))
 
 
@@ -289,7 +308,8 @@ def test_unexpected_banner_is_a_reset_fault():
 def test_reply_classification():
     assert classify(b"\xff\x00ok").kind == "ok"
     assert classify(b"error:22").code == 22
-    assert classify(b"<Hold:0|MPos:1.000,2.000,0.000|Bf:15,128|FS:0,0>").fields["Bf"] == (15.0, 128.0)
+    status = classify(b"<Hold:0|MPos:1.000,2.000,0.000|Bf:15,128|FS:0,0>")
+    assert status.fields["Bf"] == (15.0, 128.0)
     assert classify(b"Grbl 1.1h ['$' for help]").kind == "banner"
     assert classify(b"#@!").kind == "other"
 

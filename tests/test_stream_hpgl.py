@@ -11,7 +11,8 @@ from machines.hpgl_stream import HpglStreamer, resume_preamble, split_hpgl
 from machines.serial_link import SerialTransport
 from machines.sim.plotter import PlotterFaults, PlotterSim
 from machines.transport import StopSwitch
-from tests.stream_fixtures import (FAST, hpgl_job, hpgl_path, profile, strokes,
+from tests.stream_fixtures import (no_leaks,  # noqa: F401 (autouse)
+                                   FAST, hpgl_job, hpgl_path, profile, strokes,
                                    uncovered_strokes)
 
 BAUD = 115200
@@ -111,8 +112,8 @@ def test_disconnect_is_resumable_without_gaps():
     assert info.value.exit_code == 5 and f"FROM={resume.line}" in str(info.value)
     assert 1 < resume.line <= 9
     with session(prof) as (sim, t):
-        HpglStreamer(t, cmds, prof, start=resume.line - 1, preamble=resume_preamble(cmds, resume.line - 1),
-                     timeouts=FAST).run()
+        HpglStreamer(t, cmds, prof, start=resume.line - 1, timeouts=FAST,
+                     preamble=resume_preamble(cmds, resume.line - 1)).run()
         second = strokes(sim.machine.strokes)
     assert not uncovered_strokes(hpgl_path(text), first + second)
 

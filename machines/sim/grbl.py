@@ -100,8 +100,8 @@ class _Block:
 
 
 class GrblSim(SimDevice):
-    """GRBL 1.1 behind a pty (`path` is its tty). Read `moves` (the tool path run), `replies` ((line, reply) for every
-    line answered), `overflows`, `eeprom_lost`, `events`."""
+    """GRBL 1.1 behind a pty (`path` is its tty). Read `moves` (the tool path run),
+    `replies` ((line, reply) for every answer that went out), `overflows`, `events`."""
 
     def __init__(self, *, baudrate: int = 115200, latency_s: float = 0.001,
                  line_delay_s: float = 0.002, time_scale: float = 1.0, decel_s: float = 0.01,
@@ -197,7 +197,8 @@ class GrblSim(SimDevice):
             else:
                 fields.append("WPos:" + ",".join(f"{p - o:.3f}" for p, o in zip(pos, self._g92)))
             if mask & 2:
-                fields.append(f"Bf:{PLANNER_BLOCKS - len(self._planner)},{RX_USABLE + 1 - len(self._rx)}")
+                free = (PLANNER_BLOCKS - len(self._planner), RX_USABLE + 1 - len(self._rx))
+                fields.append(f"Bf:{free[0]},{free[1]}")
             fields.append(f"FS:{self._modal.feed:g},{self._modal.s:g}")
             if mask & 1 and any(self._g92):
                 fields.append("WCO:" + ",".join(f"{v:.3f}" for v in self._g92))
@@ -213,13 +214,17 @@ class GrblSim(SimDevice):
         return [a + o + (b - a) * frac for a, b, o in zip(m.start, m.end, self._g92)]
 
     def _feed_hold(self) -> None:
+        """Run: decelerate (Hold:1 for decel_s) and stop mid-block. Idle: Hold:0 at once, and
+        nothing planned starts until `~` (as GRBL 1.1 does)."""
         with self._cond:
-            if self._state == "Run":
+            if self._state in ("Run", "Idle"):
                 if self._running_block is not None:     # freeze the running block where it is
                     block, started = self._running_block
                     block.done = min(block.seconds, block.done + time.monotonic() - started)
                     self._running_block = (block, time.monotonic())
-                self._state, self._hold_at = "Hold", time.monotonic()
+                moving = self._state == "Run"
+                self._hold_at = time.monotonic() - (0.0 if moving else self.decel_s)
+                self._state = "Hold"
                 self.events.append("hold")
                 self._cond.notify_all()
 
@@ -249,11 +254,11 @@ class GrblSim(SimDevice):
             self._critical = False
             self.events.append("reset" + (" in motion" if moving else ""))
             self._cond.notify_all()
-        if moving:
-            self._say("ALARM:3")
-        self._say(f"\r\n{BANNER}")
-        if locked:
-            self._say("[MSG:'$H'|'$X' to unlock]")
+            if moving:
+                self._say("ALARM:3")
+            self._say(f"\r\n{BANNER}")
+            if locked:
+                self._say("[MSG:'$H'|'$X' to unlock]")
 
     def _record_partial(self) -> None:
         block, started = self._running_block
@@ -268,7 +273,7 @@ class GrblSim(SimDevice):
     def _protocol_loop(self) -> None:
         while self.running:
             with self._cond:
-                while self.running and (self._critical or not any(b in (10, 13) for b in self._rx)):
+                while self.running and (self._critical or not _has_line(self._rx)):
                     self._cond.wait(0.05)
                 if not self.running:
                     return
@@ -279,11 +284,11 @@ class GrblSim(SimDevice):
             if self._hung:
                 continue
             reply = self._line(raw, gen)
-            with self._cond:
+            with self._cond:                 # (a reset holds the lock: no ok after its banner)
                 if reply is None or gen != self._gen:
                     continue                 # flushed by a reset while it was being handled
-            entry = (raw.strip(), reply)
-            self._say(reply, on_sent=lambda entry=entry: self.replies.append(entry))
+                entry = (raw.strip(), reply)
+                self._say(reply, on_sent=lambda entry=entry: self.replies.append(entry))
 
     def _line(self, raw: str, gen: int) -> str | None:
         text = raw.strip()
@@ -312,7 +317,8 @@ class GrblSim(SimDevice):
             return f"error:{self.faults.error_on[text]}"
         if self._state == "Alarm":
             return "error:9"
-        parsed = _parse(line, self._modal, [p - o for p, o in zip(self._planned_end(), self._g92)])
+        here = [p - o for p, o in zip(self._planned_end(), self._g92)]
+        parsed = _parse(line, self._modal, here)
         if isinstance(parsed, int):
             return f"error:{parsed}"
         return self._execute(text, parsed, gen)
@@ -488,6 +494,10 @@ class GrblSim(SimDevice):
 
 
 # ------------------------------------------------------------------ the parser
+
+def _has_line(rx: bytearray) -> bool:
+    return b"\n" in rx or b"\r" in rx
+
 
 def _clean(raw: str) -> str:
     """What GRBL keeps of a line: no spaces, control characters or comments; upper case."""

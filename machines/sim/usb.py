@@ -62,6 +62,10 @@ class GpglMachine:
                 seconds += mm / (self.speed_cm_s * 10.0 if name == "D" else self.travel_mm_s)
                 self.at = (x, y)
             return seconds, None
+        if text == "H":                                 # home: knife up to the origin
+            self.strokes.append(Stroke(False, self.at, (0.0, 0.0)))
+            self.at = (0.0, 0.0)
+            return 0.1, None
         if name == "!" and body.split(",")[0].strip().isdigit():
             self.speed_cm_s = float(body.split(",")[0])
         if name in self.SETTINGS:
