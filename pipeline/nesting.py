@@ -112,18 +112,24 @@ def _piece_part(part: Part, piece, others_segments: list[np.ndarray]) -> Part:
     shell = np.asarray(piece.exterior.coords)
     holes = tuple(np.asarray(r.coords) for r in piece.interiors)
     inner = piece.buffer(-1e-4)
-    score = []
-    for s in part.score:
-        clipped = inner.intersection(shapely.LineString(s))
-        for g in getattr(clipped, "geoms", [clipped]):
-            if g.geom_type == "LineString" and g.length > 1e-3:
-                score.append(np.asarray(g.coords))
+
+    def clip(lines) -> list[np.ndarray]:
+        kept = []
+        for s in lines:
+            clipped = inner.intersection(shapely.LineString(s))
+            for g in getattr(clipped, "geoms", [clipped]):
+                if g.geom_type == "LineString" and g.length > 1e-3:
+                    kept.append(np.asarray(g.coords))
+        return kept
+
     labels = tuple(lb for lb in part.labels if piece.contains(shapely.Point(lb.x, lb.y)))
     cands = [s for s in others_segments
              if inner.contains(shapely.Point(*np.mean(np.asarray(s, float), axis=0)))]
     meta = {k: v for k, v in part.meta.items() if k != "split_candidates"}
     meta["split_candidates"] = cands
-    return Part(part.id, shell, holes, tuple(score), labels, meta)
+    if "marks" in meta:
+        meta["marks"] = clip(meta["marks"])
+    return Part(part.id, shell, holes, tuple(clip(part.score)), labels, meta)
 
 
 def split_to_fit(part: Part, width: float, height: float,

@@ -86,6 +86,8 @@ class Tolerances:
                                           # where two quads meet at a vertex is no overlap
     vertex_merge_rel: float = 1e-7        # edge ends closer than this * model size are one vertex
     union_close_mm: float = 1e-3          # gaps this small between glued quads are closed in the outline
+    outline_clean_mm: float = 1e-4        # outline vertices this close merge (far below any machine unit),
+                                          # so a part stays a valid polygon when it is rotated and moved
 
 
 TOL = Tolerances()
@@ -644,6 +646,11 @@ def _union_outline(polys, tol: Tolerances, name: str, warnings: list[str]):
         geoms = sorted(getattr(u, "geoms", [u]), key=lambda g: -g.area)
         warnings.append(f"{name}: outline falls apart into {len(geoms)} pieces; the largest is kept")
         u = geoms[0]
+    # the union leaves duplicate and 1e-15-apart vertices: harmless here, but a rotation on the
+    # sheet can turn them into self-intersections
+    u = u.simplify(tol.outline_clean_mm, preserve_topology=True)
+    if not u.is_valid:
+        u = u.buffer(0)
     u = shapely.geometry.polygon.orient(u, 1)
     shell = np.asarray(u.exterior.coords)[:-1]
     holes = tuple(np.asarray(r.coords)[:-1] for r in u.interiors)
