@@ -8,6 +8,7 @@ CONFIG ?= hood.yaml
 OUT ?=
 Q ?=
 
+UNTIL ?=
 SCAN ?=
 SCALE ?=
 
@@ -37,8 +38,8 @@ $(STAMP): pyproject.toml
 libusb:  ## the system library libusb-1.0 (pyusb and open3d load it)
 	@bash tools/ensure_libusb.sh
 
-fabricate: setup  ## run the pipeline: make fabricate CONFIG=hood.yaml [OUT=dir] [Q=1]
-	@$(PYTHON) -m pipeline.cli fabricate "$(CONFIG)" $(if $(OUT),--out "$(OUT)") $(if $(Q),-q)
+fabricate: setup  ## run the pipeline: make fabricate CONFIG=hood.yaml [OUT=dir] [Q=1] [UNTIL=net]
+	@$(PYTHON) -m pipeline.cli fabricate "$(CONFIG)" $(if $(OUT),--out "$(OUT)") $(if $(Q),-q) $(if $(UNTIL),--until $(UNTIL))
 
 scan-check: setup  ## E_D of a scan: make scan-check CONFIG=hood.yaml SCAN=scans/hood.ply [OUT=dir] [SCALE=1000]
 	@test -n "$(SCAN)" || { echo "scan-check: give SCAN=path/to/scan.ply" >&2; exit 2; }

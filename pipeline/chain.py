@@ -29,6 +29,7 @@ class Job:
     timings: dict[str, float] = field(default_factory=dict)
     artifacts: dict[str, Any] = field(default_factory=dict)   # stage name -> its output artifact
     staging: Path | None = None
+    until: str | None = None      # last step to run (a key of stages.STEPS); None runs them all
 
     @property
     def name(self) -> str:
@@ -77,8 +78,10 @@ def _run_stages(job: Job) -> None:
     from . import stages
     job.report["job"] = {"name": job.name, "config": str(job.config_path),
                          "material": job.cfg.material, "machine": job.cfg.machine}
-    for step in stages.STEPS:
+    for name, step in stages.STEPS.items():
         step(job)
+        if name == job.until:
+            break
 
 
 def _publish(staging: Path, out: Path) -> None:

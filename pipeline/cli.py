@@ -12,6 +12,8 @@ from pathlib import Path
 
 from .errors import PipelineError
 
+STEP_NAMES = ("surface", "net", "patches", "unfold", "strips", "nesting")
+
 
 def _fabricate(args: argparse.Namespace) -> int:
     from .chain import Job, default_out_dir, run_job
@@ -21,7 +23,7 @@ def _fabricate(args: argparse.Namespace) -> int:
     cfg, path = load_config(args.config)
     out = Path(args.out) if args.out else (cfg.output.dir or default_out_dir(path))
     console = Console(quiet=args.quiet)
-    run_job(Job(cfg=cfg, config_path=path, out_dir=out, console=console))
+    run_job(Job(cfg=cfg, config_path=path, out_dir=out, console=console, until=args.until))
     console.info(f"wrote {out}/")
     return 0
 
@@ -52,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     fab.add_argument("config", help="job config: a name in configs/ (hood.yaml) or a path")
     fab.add_argument("--out", help="output folder (default out/<config name>/)")
     fab.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    fab.add_argument("--until", choices=STEP_NAMES, help="stop after this stage (e.g. net, to tune the net)")
     fab.set_defaults(func=_fabricate)
     scan = sub.add_parser("scan-check", help="localise a scan of the built object against the CAD; E_D (paper 5.3)")
     scan.add_argument("config", help="the job config whose surface was built")

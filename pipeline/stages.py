@@ -141,4 +141,5 @@ def nesting_step(job: Job) -> None:
         note["summary"] = f"cut {cut / 1000:.2f} m, travel {travel / 1000:.2f} m -> sheets/ ({profile.dialect})"
 
 
-STEPS = [surface_step, net_step, patches_step, unfold_step, strips_step, nesting_step]
+STEPS = {"surface": surface_step, "net": net_step, "patches": patches_step, "unfold": unfold_step,
+         "strips": strips_step, "nesting": nesting_step}

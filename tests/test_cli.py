@@ -27,13 +27,22 @@ def test_surface_only_config_runs_and_writes_report(tmp_path):
     assert report["fairing"] is None
     assert set(report["timings_s"]) >= {"surface"}
     assert (out / "surface.png").stat().st_size > 10_000
-    assert "surface" in result.stderr            # one line per stage
+    for stage in ("surface", "net", "patches", "unfold", "strips", "nesting", "toolpath"):
+        assert stage in report["timings_s"]
+        assert any(line.startswith(stage) for line in result.stderr.splitlines())  # one line each
+    assert report["patches"]["count"] == sum(report["patches"]["by_sides"].values()) > 0
+    assert report["nesting"]["sheets"] >= 1 and report["toolpath"]["cut_length_mm"] > 0
+    for name in ("net.json", "net.png", "patches.json", "errors.png", "strips_max.png", "strips_min.png",
+                 "assembly.svg", "assembled.ply", "sheets/sheet_01.svg", "sheets/sheet_01.dxf",
+                 "sheets/sheet_01.hpgl"):
+        assert (out / name).stat().st_size > 0, name
+    assert not list(out.rglob("*.tmp")) and not Path(f"{out}.failed").exists()
 
 
 def test_quiet_prints_nothing(tmp_path):
     cfg = tmp_path / "egg.yaml"
     cfg.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\noutput: {plots: false}\n")
-    result = fabricate(cfg, "--out", tmp_path / "run", "-q")
+    result = fabricate(cfg, "--out", tmp_path / "run", "-q", "--until", "net")
     assert result.returncode == 0 and result.stderr == ""
 
 
@@ -52,7 +61,7 @@ def test_failed_run_keeps_previous_output_and_marks_partial(tmp_path):
     good = tmp_path / "job.yaml"
     good.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\noutput: {plots: false}\n")
     out = tmp_path / "run"
-    assert fabricate(good, "--out", out).returncode == 0
+    assert fabricate(good, "--out", out, "--until", "surface").returncode == 0
     before = (out / "report.json").read_text()
     # a closed surface cannot be faired into an open patch: the surface stage fails after validation
     good.write_text("surface: {kind: ellipsoid, a: 80, b: 60, c: 40}\nfairing: {lambda_f: 0.1}\n")
@@ -71,7 +80,7 @@ def test_grid_input_is_faired_and_reported(tmp_path):
     cfg = tmp_path / "dome.yaml"
     cfg.write_text("surface: {kind: grid, file: dome.npy}\nfairing: {lambda_f: 0.001, control_points: [10, 10]}\n"
                    "output: {plots: false}\n")
-    result = fabricate(cfg, "--out", tmp_path / "run")
+    result = fabricate(cfg, "--out", tmp_path / "run", "--until", "surface")
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["fairing"]["lambda_f"] == 0.001
@@ -84,3 +93,9 @@ def test_config_command_prints_defaults():
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "rows:" in result.stdout and "max_iterations:" in result.stdout
+
+
+def test_step_names_match_the_chain():
+    from pipeline.cli import STEP_NAMES
+    from pipeline.stages import STEPS
+    assert tuple(STEPS) == STEP_NAMES
