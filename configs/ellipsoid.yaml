@@ -7,6 +7,8 @@ surface:
 net:
   rows: 10
   cols: 20
+  # measured best for E_Area; curvature spacing lowers the max angle error but raises E_Area
+  spacing: parameter
 strips:
   mode: woven
 material: paper

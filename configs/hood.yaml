@@ -8,6 +8,7 @@ fairing:
 net:
   rows: 9
   cols: 12
+  spacing: parameter   # the fitted spline's parametric speed is nearly even
 strips:
   mode: two_layer
 material: paper

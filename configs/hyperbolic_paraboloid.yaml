@@ -6,6 +6,7 @@ surface:
 net:
   rows: 8
   cols: 7
+  spacing: parameter   # measured best here (the lines run diagonally to the parameters)
 strips:
   mode: woven
 material: pet

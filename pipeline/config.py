@@ -107,9 +107,27 @@ class MeshConfig(_Model):
     _file = field_validator("file")(_resolve_file)
 
 
+class CadConfig(_Model):
+    """A NURBS surface from a CAD file (STEP, IGES or Rhino 3DM), converted to mm by the file's
+    units, then scaled by `scale`. `face` (index or name) picks one face of a file with several."""
+    kind: Literal["cad"]
+    file: Path
+    face: int | str | None = None
+    scale: float = Field(default=1.0, gt=0)
+
+    _file = field_validator("file")(_resolve_file)
+
+    @field_validator("face")
+    @classmethod
+    def _face_index(cls, value: int | str | None) -> int | str | None:
+        if isinstance(value, int) and value < 0:
+            raise ValueError(f"must be a face index >= 0 or a face name, got {value}")
+        return value
+
+
 SurfaceConfig = Annotated[
     Union[EllipsoidConfig, HyperbolicParaboloidConfig, DupinCyclideConfig,
-          BSplineConfig, GridConfig, MeshConfig],
+          BSplineConfig, GridConfig, MeshConfig, CadConfig],
     Field(discriminator="kind"),
 ]
 
@@ -139,10 +157,16 @@ class SeedEdit(_Model):
 
 
 class NetConfig(_Model):
-    """Section 3.3: M x N bisection seeding; 3.4: add and delete lines."""
+    """Section 3.3: M x N bisection seeding; 3.4: add and delete lines.
+
+    spacing: the coordinates the bisection works in: "parameter" (the paper's unit parameters),
+    "arc_length" (equal area per column / row of cells) or "curvature" (equal (|K| + 0.1 mean|K|)
+    dA per column / row), see `pipeline.tracing.build_net`.
+    """
     rows: int = Field(default=10, ge=1)
     cols: int = Field(default=10, ge=1)
     min_interval: float = Field(default=0.5, gt=0)
+    spacing: Literal["parameter", "arc_length", "curvature"] = "parameter"
     tolerance: float = Field(default=1e-9, gt=0)
     add: list[SeedEdit] = []
     delete: list[SeedEdit] = []
@@ -249,7 +273,7 @@ def _display(path: Path) -> str:
         return str(path)
 
 
-_KINDS_WITH_TAGS = {"ellipsoid", "hyperbolic_paraboloid", "dupin_cyclide", "bspline", "grid", "mesh"}
+_KINDS_WITH_TAGS = {"ellipsoid", "hyperbolic_paraboloid", "dupin_cyclide", "bspline", "grid", "mesh", "cad"}
 
 
 def describe_validation_error(exc: ValidationError, data: Any) -> list[str]:

@@ -2,7 +2,7 @@
 
 Units: model space in mm; (u, v) in the surface's own parameters; arc length s along a line is
 its 3D length in mm (the ODE's right-hand side is unit in the metric). Seeding works in unit
-coordinates of the domain (`Domain.to_unit`): [0, 1]^2.
+coordinates of the domain (`Domain.to_unit`): [0, 1]^2, optionally warped (`spacing_warps`).
 
 Tracing
 -------
@@ -31,7 +31,8 @@ field is only C1). Output polylines are sampled from a quintic Hermite interpola
 surface, and given in the main chart with periodic parameters wrapped into the domain (see
 `pipeline.net.Line`).
 
-Seeding (section 3.3): see `build_net`.
+Seeding (section 3.3): see `build_net`; it works in unit coordinates of the domain, or in
+coordinates warped so that equal steps hold equal area or curvature (`NetConfig.spacing`).
 """
 from __future__ import annotations
 
@@ -868,6 +869,9 @@ class SeedingRules:
     umbilic_clearance: float = 0.02   # cells (mean 3D cell size): automatic lines keep this far from umbilics
     probe_order: str = "bisection"    # ties of probe rank: "bisection" (middle first) or "ascending"
     seed_room: float = 0.75           # cells: a seed keeps this far from the crossings of its family
+    curvature_floor: float = 0.1      # spacing "curvature": density |K| + this * (mean |K|), so that
+                                      # nearly flat parts still get lines
+    warp_samples: int = 96            # spacing warps: n x n cells of the unit square are integrated
 
 
 RULES = SeedingRules()
@@ -903,12 +907,45 @@ def _bisection_order(n: int) -> list[int]:
     return out
 
 
+class Warp:
+    """A monotone map of one unit coordinate onto itself, [0, 1] -> [0, 1] (0 and 1 fixed): the
+    cumulative distribution of a positive density (n,) given on n equal cells, piecewise linear
+    (the density is piecewise constant). The identity when `density` is None. `fwd` maps unit
+    coordinates to seeding coordinates, `inv` back; both take and return arrays of any shape."""
+
+    def __init__(self, density: np.ndarray | None = None):
+        if density is None:
+            self.x = self.y = np.array([0.0, 1.0])
+        else:
+            c = np.concatenate([[0.0], np.cumsum(density)])
+            self.x = np.linspace(0.0, 1.0, len(c))
+            self.y = c / c[-1]
+
+    @property
+    def identity(self) -> bool:
+        return len(self.x) == 2
+
+    def fwd(self, x):
+        return np.interp(x, self.x, self.y)
+
+    def inv(self, y):
+        return np.interp(y, self.y, self.x)
+
+    def slope(self, x) -> np.ndarray:
+        """d fwd / dx at x (the density relative to its mean)."""
+        if self.identity:
+            return np.ones_like(np.asarray(x, dtype=float))
+        k = np.clip((np.asarray(x) * (len(self.x) - 1)).astype(int), 0, len(self.x) - 2)
+        return np.diff(self.y)[k] * (len(self.x) - 1)
+
+
 class _Seeder:
     """Row-by-row then column-by-column bisection seeding (section 3.3), batched by level."""
 
     def __init__(self, tracer: Tracer, rows: int, cols: int, min_interval: float,
-                 rules: SeedingRules = RULES):
+                 rules: SeedingRules = RULES, warps: tuple[Warp, Warp] | None = None):
         self.tracer = tracer
+        self.warps = warps if warps is not None else (Warp(), Warp())
         self.surface = tracer.surface
         self.dom = self.surface.domain
         self.M, self.N = int(cols), int(rows)
@@ -929,19 +966,27 @@ class _Seeder:
         self.traced = 0
         self.cell_mm = self._cell_sizes()
 
-    # -- geometry in unit coordinates
+    # -- geometry in (warped) unit coordinates
     def _unit(self, line: Line) -> np.ndarray:
         s, t = self.dom.to_unit(line.uv[:, 0], line.uv[:, 1])
-        return np.stack([s, t], -1)
+        return np.stack([self.warps[0].fwd(s), self.warps[1].fwd(t)], -1)
 
-    def _crossings(self, P: np.ndarray, probe: _Probe) -> np.ndarray:
-        """Positions, in cells along the probe, where the unit polyline P crosses it."""
+    def _params(self, st: np.ndarray) -> np.ndarray:
+        """(n, 2) surface parameters of (n, 2) seeding coordinates (warped unit coordinates)."""
+        u, v = self.dom.from_unit(self.warps[0].inv(st[:, 0]), self.warps[1].inv(st[:, 1]))
+        return np.stack([u, v], -1)
+
+    def _crossings(self, P: np.ndarray, probe: _Probe, raw: np.ndarray | None = None) -> np.ndarray:
+        """Positions, in cells along the probe, where the polyline P (seeding coordinates) crosses
+        it; `raw`: the same points in plain unit coordinates, where jumps are judged (P if None)."""
         along, across = (0, 1) if probe.kind == 0 else (1, 0)
         d = np.diff(P, axis=0)
+        dr = d.copy() if raw is None else np.diff(raw, axis=0)
         for k in (0, 1):
             if self.per[k]:
                 d[:, k] -= np.round(d[:, k])
-        cont = np.all(np.abs(d) < 0.25, axis=1)        # seams are unwrapped; pole jumps are skipped
+                dr[:, k] -= np.round(dr[:, k])
+        cont = np.all(np.abs(dr) < 0.25, axis=1)       # seams are unwrapped; pole jumps are skipped
         f = P[:, across] - probe.pos
         if self.per[across]:
             f = f - np.round(f)
@@ -960,12 +1005,24 @@ class _Seeder:
         return np.concatenate(parts) if parts else np.empty(0)
 
     def _register(self, line: Line) -> None:
+        raw = np.stack(self.dom.to_unit(line.uv[:, 0], line.uv[:, 1]), -1)
         P = self._unit(line)
         self.lines.append(line)
         for probe in self.rows + self.cols:
-            x = self._crossings(P, probe)
+            x = self._crossings(P, probe, raw)
             if len(x):
                 self.cross.setdefault((line.family, probe.kind, probe.index), []).append(x)
+
+    def _local_cell(self, st: np.ndarray, kinds: np.ndarray) -> np.ndarray:
+        """(n,) 3D size (mm) of a seeding cell along the probe at (n, 2) seeding coordinates st:
+        the mean size `cell_mm`, divided by the warp's density there (1 for "parameter")."""
+        out = np.empty(len(st))
+        for kind in (0, 1):
+            m = kinds == kind
+            if m.any():
+                warp = self.warps[kind]
+                out[m] = self.cell_mm[kind] / warp.slope(warp.inv(st[m, kind]))
+        return out
 
     def _cell_sizes(self, n: int = 40) -> np.ndarray:
         """(2,) mean 3D size (mm) of a cell along rows (1/M of u) and along columns (1/N of v),
@@ -1033,11 +1090,13 @@ class _Seeder:
         x = (np.arange(n) + 0.5) / n
         pts = np.concatenate([np.stack([x, np.full(n, p.pos)] if p.kind == 0 else [np.full(n, p.pos), x], -1)
                               for p in probes])
-        u, v = self.dom.from_unit(pts[:, 0], pts[:, 1])
+        y = self._params(pts)
         kind = probes[0].kind
-        ang, su, sv, _ = self._crossing_angles(np.stack([u, v], -1), fam, np.full(len(u), kind))
+        ang, su, sv, _ = self._crossing_angles(y, fam, np.full(len(y), kind))
         ang = ang.reshape(len(probes), n)
-        speed = (su if kind == 0 else sv).reshape(len(probes), n)
+        # 3D length per unit seeding coordinate along the probe
+        warp = self.warps[kind]
+        speed = ((su if kind == 0 else sv) / warp.slope(warp.inv(pts[:, kind]))).reshape(len(probes), n)
         ok = np.isfinite(ang) & np.isfinite(speed)
         w = np.where(ok, speed, 0.0)
         return np.sum(np.where(ok, ang, 0.0) * w, axis=1) / np.maximum(w.sum(axis=1), 1e-300)
@@ -1126,11 +1185,10 @@ class _Seeder:
             return
         seeds_unit = np.array([self._seed_point(p, m) for p, _, m in cand])
         fams = [c[1] for c in cand]
-        u, v = self.dom.from_unit(seeds_unit[:, 0], seeds_unit[:, 1])
-        seeds = np.stack([u, v], -1)
-        seeds_xyz = self.surface.points(u, v)
+        seeds = self._params(seeds_unit)
+        seeds_xyz = self.surface.points(seeds[:, 0], seeds[:, 1])
         kinds = np.array([c[0].kind for c in cand])
-        radius = self.min_interval * self.cell_mm[kinds]
+        radius = self.min_interval * self._local_cell(seeds_unit, kinds)
         keep = np.ones(len(cand), bool)
         for fam in FAMILIES:
             sel = np.array([f == fam for f in fams])
@@ -1191,14 +1249,53 @@ class _Seeder:
         return out
 
 
+def spacing_warps(surface: Surface, spacing: str, rules: SeedingRules = RULES) -> tuple[Warp, Warp]:
+    """(warp of s, warp of t): the seeding coordinates of `NetConfig.spacing` (see `build_net`).
+
+    "parameter": identities. Otherwise a density rho dA on the unit square, integrated over
+    n x n cells (n = `rules.warp_samples`, midpoint rule), is summed over t for the warp of s and
+    over s for the warp of t: each warp is the cumulative marginal, so equal steps of a seeding
+    coordinate hold equal shares of the measure. rho = 1 ("arc_length") or
+    |K| + floor * mean|K| ("curvature"); marginals are kept above 1e-3 of their mean.
+    """
+    if spacing == "parameter":
+        return Warp(), Warp()
+    if spacing not in ("arc_length", "curvature"):
+        raise ValueError(f"spacing must be one of ['parameter', 'arc_length', 'curvature'], got {spacing!r}")
+    from .geometry.diffgeo import principal_curvatures
+    n = rules.warp_samples
+    x = (np.arange(n) + 0.5) / n
+    ss, tt = np.meshgrid(x, x, indexing="ij")
+    u, v = surface.domain.from_unit(ss.ravel(), tt.ravel())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        der = surface.evaluate(u, v, order=2)
+        dA = np.linalg.norm(np.cross(der.r_u, der.r_v), axis=1)
+        dA = np.where(np.isfinite(dA), dA, 0.0)
+        rho = dA
+        if spacing == "curvature":
+            k1, k2 = principal_curvatures(der)
+            K = np.abs(k1 * k2)
+            K = np.where(np.isfinite(K), K, 0.0)
+            kbar = np.sum(K * dA) / max(np.sum(dA), 1e-300)
+            rho = dA * (K + rules.curvature_floor * kbar)
+    rho = rho.reshape(n, n)
+    warps = []
+    for m in (rho.sum(axis=1), rho.sum(axis=0)):
+        if not m.sum() > 0:
+            raise GeometryError(f"spacing {spacing!r}: the surface has no area to spread lines over")
+        warps.append(Warp(np.maximum(m, 1e-3 * m.mean())))
+    return warps[0], warps[1]
+
+
 def build_net(surface: Surface, net_cfg, console=None, *, tracer: Tracer | None = None,
               rules: SeedingRules = RULES) -> Net:
     """The evenly spaced orthogonal net of section 3.3, edited by net.add / net.delete (3.4).
 
-    Grid, in unit coordinates of the domain, with M = net.cols cells along u and N = net.rows
-    cells along v: nodes s_i = i/M (open u; i = 0 and M are the boundary) or (i + 1/2)/M (periodic
-    u, so no node sits on the seam or a symmetry plane through it), likewise t_j with N. Rows are
-    the node lines t = t_j inside the domain (cells along them: 1/M), columns s = s_i (1/N).
+    Grid, in seeding coordinates (s, t) in [0, 1]^2 (see "Spacing" below), with M = net.cols
+    cells along u and N = net.rows cells along v: nodes s_i = i/M (open u; i = 0 and M are the
+    boundary) or (i + 1/2)/M (periodic u, so no node sits on the seam or a symmetry plane through
+    it), likewise t_j with N. Rows are the node lines t = t_j inside the domain (cells along
+    them: 1/M), columns s = s_i (1/N).
 
     Bisection (the paper's Fig. 3), per family and probe: the first seed goes to the middle node
     of an empty probe; then, repeatedly, the free interval of the probe between neighbouring
@@ -1224,13 +1321,37 @@ def build_net(surface: Surface, net_cfg, console=None, *, tracer: Tracer | None 
       together, every node that could still be seeded is traced in one vectorised batch; the
       bisection is then replayed exactly, in the order above, on the traced lines.
 
+    Spacing (net.spacing). The paper bisects in unit parameter coordinates and assumes that
+    "the parametric speed of isoparametric curves does not vary significantly". Where it does,
+    equal cells are unequal pieces of the surface: on the ring Dupin cyclide, circles at equal
+    parameter steps bound strips whose integrals of |K| differ by a factor of 4.7, and the worst
+    patch holds far more than its share of the curvature. By Gauss-Bonnet a patch's signed corner
+    angle errors add up to its integral of K, so the angle errors are set by how the curvature
+    is shared between the patches.
+    net.spacing therefore chooses the coordinates the bisection works in; every other step is
+    the same, only measured in them (the cells, the nodes, where lines cross the probes,
+    seed_room; min_interval is in local cells: the mean cell size over the warp's density):
+    - "parameter" (default): s, t are the unit parameters, as in the paper;
+    - "arc_length": s (t) is the share of the area element integrated over all t (s) up to it,
+      so every column (row) of cells has the same area: equal 3D spacing on average;
+    - "curvature": the same with the measure (|K| + 0.1 mean|K|) dA (`spacing_warps`; the tenth
+      keeps lines on nearly flat parts), so neighbouring lines enclose equal curvature.
+    The warps are separable (one per parameter), so they equalise strips exactly where the lines
+    of curvature are parameter lines (the cyclide: 16 x 14 circles, max angle error 4.7 -> 3.0
+    deg) and approximately elsewhere. Measured on the shipped models, "parameter" stays best
+    where the chart's speed is already even along the lines (ellipsoid, hyperbolic paraboloid,
+    hood: a curvature warp lowers their maximum angle error but raises E_Area, which, as a
+    patch's area error grows with its integral of K, is smallest to first order for a patch
+    density near sqrt|K| rather than |K|).
+
     net.add seeds are traced and added, net.delete points remove the nearest line of their
     family (`pipeline.net.edit_net`). Umbilics: those of `find_umbilics` and where a line stopped
     on low umbilicity. Progress (over four phases) goes to `console.bar` when given.
     """
     tracer = tracer or Tracer(surface, tolerance=net_cfg.tolerance)
     seeder = _Seeder(tracer, rows=net_cfg.rows, cols=net_cfg.cols,
-                     min_interval=net_cfg.min_interval, rules=rules)
+                     min_interval=net_cfg.min_interval, rules=rules,
+                     warps=spacing_warps(surface, getattr(net_cfg, "spacing", "parameter"), rules))
     lines = seeder.run(console)
     net = Net(tuple(lines), tracer.umbilics_uv, tracer.umbilics_xyz, surface.name)
     from .net import edit_net

@@ -151,6 +151,27 @@ def test_build_net_applies_config_edits():
     assert net.counts()["lines_max"] == base.counts()["lines_max"] + 1
 
 
+def test_spacing_is_validated_with_its_choices():
+    from pydantic import ValidationError
+    assert NetConfig().spacing == "parameter"
+    assert NetConfig(spacing="curvature").spacing == "curvature"
+    with pytest.raises(ValidationError, match="'parameter', 'arc_length' or 'curvature'"):
+        NetConfig(spacing="curvy")
+
+
+@pytest.mark.parametrize("spacing", ["arc_length", "curvature"])
+def test_warped_spacing_builds_a_complete_net(spacing):
+    """Every spacing keeps the net's contract: lines from boundary to boundary, both families,
+    and (on the saddle) about as many lines as unit parameters give."""
+    surface = HyperbolicParaboloid(100.0, 100.0)
+    plain = build_net(surface, COARSE)
+    net = build_net(surface, COARSE.model_copy(update={"spacing": spacing}))
+    assert all(ln.ends == ("boundary", "boundary") for ln in net.lines)
+    counts, base = net.counts(), plain.counts()
+    for fam in ("lines_max", "lines_min"):
+        assert counts[fam] > 0 and abs(counts[fam] - base[fam]) <= max(2, base[fam] // 2)
+
+
 def test_added_seed_on_an_umbilic_is_refused():
     surface = Ellipsoid(80.0, 60.0, 40.0)
     tracer = Tracer(surface)

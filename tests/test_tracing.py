@@ -4,7 +4,8 @@ asinh invariants, the implicit equations of the three surfaces; plus the net's t
 (paper table 2 patch counts) and the seeding and error contracts.
 
 The nets are the paper's: ellipsoid 80/60/40 with 10 + 9 loops, ring cyclide 100/95/60 with
-16 x 14 circles, z = x y / 100 over [-100, 100]^2 with about 112 patches.
+16 x 14 circles (seeded in unit parameters and, as configs/dupin_cyclide.yaml does, in
+curvature-weighted coordinates), z = x y / 100 over [-100, 100]^2 with about 112 patches.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from pipeline.config import NetConfig
 from pipeline.errors import GeometryError
 from pipeline.geometry.analytic import DupinCyclide, Ellipsoid, HyperbolicParaboloid
 from pipeline.net import crossings
-from pipeline.tracing import Tracer, build_net, family_labels, trace_lines
+from pipeline.tracing import RULES, Tracer, Warp, build_net, family_labels, spacing_warps, trace_lines
 
 A, B, C = 80.0, 60.0, 40.0
 CYC = dict(a=100.0, b=95.0, mu=60.0)
@@ -26,6 +27,9 @@ NETS = {
     "ellipsoid": (Ellipsoid(A, B, C), NetConfig(rows=10, cols=20, min_interval=0.5)),
     "dupin_cyclide": (DupinCyclide(**CYC), NetConfig(rows=16, cols=14, min_interval=0.5)),
     "hyperbolic_paraboloid": (HyperbolicParaboloid(HP_C, 100.0), NetConfig(rows=8, cols=7, min_interval=0.5)),
+    # configs/dupin_cyclide.yaml: the bisection in curvature-weighted coordinates
+    "dupin_cyclide_curvature": (DupinCyclide(**CYC), NetConfig(rows=14, cols=16, min_interval=0.5,
+                                                               spacing="curvature")),
 }
 
 _CACHE: dict = {}
@@ -167,8 +171,9 @@ def test_points_on_surface(name):
     assert worst < 1e-6 * diag
 
 
-def test_cyclide_lines_are_circles():
-    _, net = net_of("dupin_cyclide")
+@pytest.mark.parametrize("name", ["dupin_cyclide", "dupin_cyclide_curvature"])
+def test_cyclide_lines_are_circles(name):
+    _, net = net_of(name)
     residuals = [circle_fit_residual(ln.xyz[:-1]) for ln in net.lines]
     assert max(residuals) < 1e-5
 
@@ -230,8 +235,9 @@ def test_ellipsoid_net_is_the_papers():
     assert net.counts()["umbilics"] == 4
 
 
-def test_cyclide_net_is_16_by_14_circles():
-    _, net = net_of("dupin_cyclide")
+@pytest.mark.parametrize("name", ["dupin_cyclide", "dupin_cyclide_curvature"])
+def test_cyclide_net_is_16_by_14_circles(name):
+    _, net = net_of(name)
     assert sorted([net.counts()["lines_max"], net.counts()["lines_min"]]) == [14, 16]
     assert all(ln.closed for ln in net.lines)
     crossings_total = sum(len(crossings(a, b)["s_a"]) for a in net.family("max") for b in net.family("min"))
@@ -342,3 +348,79 @@ def test_seed_on_an_umbilic_is_a_clear_error():
 def test_hyperbolic_paraboloid_seed_outside_is_an_error():
     with pytest.raises(GeometryError, match=r"\(u, v\) = \(120, 0\)"):
         trace_lines(HyperbolicParaboloid(HP_C, 100.0), [[120.0, 0.0]], "min")
+
+
+# ---------------------------------------------------------------- spacing (NetConfig.spacing)
+
+def cyclide_strip_shares(net, floor=RULES.curvature_floor, n=720):
+    """{0: shares of u-circles, 1: shares of v-circles}: the measure (|K| + floor mean|K|) dA
+    between cyclically neighbouring circles of each family, as fractions of the whole; K from
+    det(I^-1 II) on an n x n midpoint grid of the cyclide's (u, v)."""
+    surface = DupinCyclide(**CYC)
+    g = (np.arange(n) + 0.5) / n * 2 * np.pi
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    der = surface.evaluate(uu.ravel(), vv.ravel(), order=2)
+    normal = np.cross(der.r_u, der.r_v)
+    W = np.linalg.norm(normal, axis=1)
+    normal /= W[:, None]
+    E, F, G = (np.einsum("ij,ij->i", a, b) for a, b in ((der.r_u, der.r_u), (der.r_u, der.r_v), (der.r_v, der.r_v)))
+    L, M, N = (np.einsum("ij,ij->i", x, normal) for x in (der.r_uu, der.r_uv, der.r_vv))
+    K = np.abs((L * N - M * M) / (E * G - F * F))
+    rho = ((K + floor * np.sum(K * W) / np.sum(W)) * W).reshape(n, n)
+    out = {}
+    for k, marginal in ((0, rho.sum(axis=1)), (1, rho.sum(axis=0))):
+        pos = np.sort([ln.uv[0, k] for ln in net.lines if np.ptp(ln.uv[:, k]) < 1e-9])
+        cum = np.concatenate([[0.0], np.cumsum(marginal)])
+        c = np.interp(pos, np.concatenate([[0.0], g + np.pi / n]), cum)
+        out[k] = np.diff(np.concatenate([c, [c[0] + cum[-1]]])) / cum[-1]
+    return out
+
+
+def test_curvature_spacing_equalises_curvature_between_cyclide_circles():
+    """Uniform parameters leave one cyclide strip 4.7 times the curvature of another; the
+    curvature-weighted bisection gives every strip the same share (the circles are parameter
+    lines, so the separable warps are exact here)."""
+    even = cyclide_strip_shares(net_of("dupin_cyclide_curvature")[1])
+    plain = cyclide_strip_shares(build_net(DupinCyclide(**CYC), NetConfig(rows=14, cols=16)))
+    for k in (0, 1):
+        assert len(even[k]) == (16, 14)[k]
+        assert even[k].max() / even[k].min() < 1.02, even[k]
+    assert max(plain[k].max() / plain[k].min() for k in (0, 1)) > 4.0
+
+
+def test_warp_is_a_monotone_bijection_of_the_unit_interval():
+    density = np.array([1.0, 3.0, 0.5, 2.0])
+    w = Warp(density)
+    x = np.linspace(0, 1, 101)
+    y = w.fwd(x)
+    assert y[0] == 0.0 and y[-1] == 1.0 and np.all(np.diff(y) > 0)
+    np.testing.assert_allclose(w.inv(y), x, atol=1e-15)
+    np.testing.assert_allclose(w.fwd([0.25, 0.5, 0.75]), np.cumsum(density)[:3] / density.sum())
+    np.testing.assert_allclose(w.slope(np.array([0.1, 0.3, 0.6, 0.9])), density / density.mean())
+    identity = Warp()
+    assert identity.identity and np.array_equal(identity.fwd(x), x) and np.all(identity.slope(x) == 1)
+
+
+def test_spacing_warps_on_a_sphere():
+    """Sphere of radius R: dA = R^2 cos v du dv and K = 1/R^2, so both "arc_length" and
+    "curvature" leave longitude alone and map latitude to (1 + sin v)/2."""
+    sphere = Ellipsoid(50.0, 50.0, 50.0)
+    t = np.linspace(0, 1, 41)
+    lat = -np.pi / 2 + np.pi * t
+    for spacing in ("arc_length", "curvature"):
+        ws, wt = spacing_warps(sphere, spacing)
+        np.testing.assert_allclose(ws.fwd(t), t, atol=1e-12)
+        np.testing.assert_allclose(wt.fwd(t), (1 + np.sin(lat)) / 2, atol=2e-4)
+    ws, wt = spacing_warps(sphere, "parameter")
+    assert ws.identity and wt.identity
+    with pytest.raises(ValueError, match="parameter.*arc_length.*curvature"):
+        spacing_warps(sphere, "curvy")
+
+
+def test_parameter_spacing_is_the_default_and_the_papers():
+    assert NetConfig().spacing == "parameter"
+    surface = HyperbolicParaboloid(HP_C, 100.0)
+    cfg = NETS["hyperbolic_paraboloid"][1]
+    a = net_of("hyperbolic_paraboloid")[1]
+    b = build_net(surface, cfg.model_copy(update={"spacing": "parameter"}))
+    assert [ln.seed for ln in a.lines] == [ln.seed for ln in b.lines]
