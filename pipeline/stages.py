@@ -14,7 +14,8 @@ def surface_step(job: Job) -> None:
         job.artifacts["surface"] = result
         surf = result.surface
         job.report["surface"] = {"name": surf.name, "kind": job.cfg.surface.kind,
-                                 "area_mm2": result.area_mm2, "bbox_diag_mm": result.bbox_diag_mm}
+                                 "area_mm2": result.area_mm2, "bbox_diag_mm": result.bbox_diag_mm,
+                                 "warnings": list(result.warnings)}
         f = result.fairing
         job.report["fairing"] = None if f is None else {
             "lambda_f": f.lambda_f, "e_d_ave_pct": f.e_d_ave_pct, "e_d_max_pct": f.e_d_max_pct}
@@ -22,6 +23,8 @@ def surface_step(job: Job) -> None:
                                        f" max {f.e_d_max_pct:.3g} %")
         note["summary"] = (f"{surf.name}: area {result.area_mm2:.5g} mm2, "
                            f"bbox diagonal {result.bbox_diag_mm:.4g} mm{faired}")
+    for warning in result.warnings:
+        job.console.info(f"  warning: {warning}")
     if job.cfg.output.plots:
         with job.stage("plot") as note:
             from .plots import plot_surface

@@ -19,9 +19,10 @@ class SurfaceResult:
     fairing: object | None    # pipeline.fairing.FairingResult, or None
     area_mm2: float
     bbox_diag_mm: float
+    warnings: tuple[str, ...] = ()   # e.g. CAD trimming curves ignored
 
 
-def build_surface(cfg: JobConfig) -> Surface:
+def build_surface(cfg: JobConfig, notes: list[str] | None = None) -> Surface:
     """The surface the config describes, before fairing (grid and mesh kinds: their fit at lambda 0
     is not done here; see `surface_stage`)."""
     s = cfg.surface
@@ -37,6 +38,9 @@ def build_surface(cfg: JobConfig) -> Surface:
     if s.kind == "bspline":
         from .geometry.bspline import load_control_net
         return load_control_net(s.file, scale=s.scale)
+    if s.kind == "cad":
+        from .geometry.cad import read_cad
+        return read_cad(s.file, face=s.face, scale=s.scale, notes=notes)
     raise ValueError(f"surface kind {s.kind!r} has no direct surface; it is fitted from points")
 
 
@@ -61,7 +65,8 @@ def fair_surface(points: np.ndarray, fairing: FairingConfig, name: str):
 
 def surface_stage(cfg: JobConfig) -> SurfaceResult:
     """Build the surface, fair it when the config asks (or the kind needs it), measure it."""
-    surface = None if cfg.surface.kind in ("grid", "mesh") else build_surface(cfg)
+    notes: list[str] = []
+    surface = None if cfg.surface.kind in ("grid", "mesh") else build_surface(cfg, notes)
     faired = None
     if cfg.fairing_enabled:
         if surface is not None and surface.periodic != (False, False):
@@ -72,4 +77,4 @@ def surface_stage(cfg: JobConfig) -> SurfaceResult:
         faired = fair_surface(input_points(cfg, surface), cfg.fairing, name=name)
         surface = faired.surface
     return SurfaceResult(surface=surface, fairing=faired, area_mm2=surface.area(),
-                         bbox_diag_mm=surface.bbox_diagonal())
+                         bbox_diag_mm=surface.bbox_diagonal(), warnings=tuple(notes))
