@@ -159,9 +159,54 @@ def _mesh_baseline(method: str, surface, cells, n: int):
                      "e_area_pct": float(abs(a2 - a3) / a3 * 100), "edge_len_err_max": float(max(len_err))}
 
 
+# ---------------------------------------------------------------- the shipped models
+
+CONFIGS = ("ellipsoid.yaml", "hyperbolic_paraboloid.yaml", "dupin_cyclide.yaml", "hood.yaml")
+
+
+def _config_model(name: str):
+    """Surface, patches and flattened edges of a shipped job config (its traced net)."""
+    from pipeline.config import load_config
+    from pipeline.patches import build_patches
+    from pipeline.surfaces import surface_stage
+    from pipeline.tracing import build_net
+    cfg, _ = load_config(name)
+    surface = surface_stage(cfg).surface
+    patches = build_patches(surface, build_net(surface, cfg.net)).patches
+    return surface, patches, flatten_edges(surface, unique_edges(patches))
+
+
+def _model_rows() -> list[dict]:
+    """Per shipped model: the whole unfold stage (every patch), and on its four-sided patches
+    ours against the per-patch scipy baseline (which only knows four-sided patches)."""
+    rows = []
+    for name in CONFIGS:
+        surface, patches, flat = _config_model(name)
+        model = name.removesuffix(".yaml")
+        quads = unfold(patches, flat, on_failure="report")
+        whole = median_seconds(lambda: unfold(patches, flat, on_failure="report"), repeat=11, warmup=2)
+        rows.append(row("unfold (all patches)", model, whole, None, None, patches=len(patches),
+                        e_ang_ave_deg=quads.e_ang_ave_deg, e_ang_max_deg=quads.e_ang_max_deg,
+                        e_area_pct=quads.e_area_pct, failures=len(quads.failures),
+                        paper_ms=PAPER_MS.get(model)))
+        four = [p for p in patches if p.n == 4 and p.sides == 4]
+        ours = median_seconds(lambda: unfold(four, flat, on_failure="report"), repeat=11, warmup=2)
+        base = median_seconds(lambda: _scipy_unfold(four, flat), repeat=3, warmup=1)
+        rows.append(row("unfold (4-sided)", model, ours, "scipy minimize_scalar per patch (full)", base,
+                        patches=len(four)))
+    return rows
+
+
+PAPER_MS = {"ellipsoid": 0.622, "hyperbolic_paraboloid": 0.778, "dupin_cyclide": 0.820, "hood": 0.517}
+
+
 # ---------------------------------------------------------------- run
 
 def run() -> list[dict]:
+    return _grid_rows() + _model_rows()
+
+
+def _grid_rows() -> list[dict]:
     surface, us, vs, patches, flat = _model()
     quads = unfold(patches, flat)
     ours = median_seconds(lambda: unfold(patches, flat), repeat=21, warmup=3)
