@@ -2,27 +2,39 @@
 
 Nesting: our spyrrow-based `nest` against rectangle packing (rectpack, best of several
 MaxRects/Skyline/Guillotine heuristics, 90-degree turns allowed) of each part's minimum rotated
-rectangle grown by the gap, on the same sheets. Utilisation = part area / (sheets x sheet
-area); the goal is at least 1.2x the rectangle baseline's.
+rectangle grown by the gap, on the same sheets. A rectangle that fits no sheet at 0 or 90
+degrees (a strip longer than the sheet, that only fits on the diagonal) gets a sheet of its
+own in the baseline. Utilisation = part area / (sheets x sheet area); the goal is at least
+1.2x the rectangle baseline's.
 
-Cut order: travel (tool up, mm) of our `order_paths` (inner features before outlines, nearest
-neighbour + 2-opt + or-opt) against vpype's `linesort` (greedy, and with --two-opt) on the same
-paths of the same sheets, both measured from the origin. vpype has no precedence rule and
-cannot re-enter closed contours; the goal is travel no longer than vpype's.
+Cut order: travel (tool up, mm) of our `order_paths` (inner features before outlines) against
+vpype's `linesort` (greedy, and with --two-opt) on the same paths of the same sheets, both
+measured from the origin. vpype has no precedence rule (its order may free a part before its
+labels are drawn) and cannot re-enter closed contours; the goal is travel no longer than its.
 
-Parts are synthetic curved strips and rectangles (`pipeline.nesting.synthetic_parts`) until
-the strips stage exists.
+Parts: synthetic curved strips and rectangles (`pipeline.nesting.synthetic_parts`), and the
+real strips of the hood and the ellipsoid jobs (configs/hood.yaml, configs/ellipsoid.yaml),
+built by the chain's stages up to strips (cached in out/bench_cache/, keyed by the sources of
+pipeline/ and configs/) and nested with the job's own sheet, margin, gap, clearance, rotations
+and time budget.
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import pickle
 import time
+from pathlib import Path
 
 import numpy as np
 
 from bench.common import row
-from pipeline.nesting import nest, synthetic_parts
-from pipeline.toolpath import order_paths, part_paths, travel_length
+from pipeline.nesting import nest, split_to_fit, synthetic_parts
+from pipeline.toolpath import TOL, order_paths, part_paths, travel_length
+
+ROOT = Path(__file__).resolve().parent.parent
+CACHE = ROOT / "out" / "bench_cache"
+REAL_JOBS = ("hood", "ellipsoid")
 
 CASES = [
     # name, parts kwargs, sheet, margin, gap, rotations, budget
@@ -71,21 +83,33 @@ def _rectpack(rects, bin_w, bin_h, count):
 _STRIP_SECONDS = 8
 
 
+def _fits_bin(w: int, h: int, bw: int, bh: int) -> bool:
+    return (w <= bw and h <= bh) or (h <= bw and w <= bh)
+
+
 def _rect_baseline(parts, sheet, margin, gap):
-    """(fewest sheets, shortest strip length mm) over several rectpack heuristics, packing
-    minimum rotated rectangles grown by the gap; a bin is the printable area plus one gap."""
+    """(fewest sheets, shortest strip length mm or None) over several rectpack heuristics,
+    packing minimum rotated rectangles grown by the gap; a bin is the printable area plus one
+    gap. Rectangles that fit no bin at 0 or 90 degrees get a sheet each (and no strip)."""
     rects = _rects(parts, gap)
     bw = int((sheet[0] - 2 * margin + gap) * _SCALE)
     bh = int((sheet[1] - 2 * margin + gap) * _SCALE)
-    sheets = min(len(p) for p in _rectpack(rects, bw, bh, float("inf")))
-    strip = min(max(r[3] + r[1] for r in p.rect_list()) for p in _rectpack(rects, 100 * bw, bh, 1))
-    return sheets, strip / _SCALE - gap
+    fit = [r for r in rects if _fits_bin(r[0], r[1], bw, bh)]
+    alone = len(rects) - len(fit)
+    sheets = alone + (min(len(p) for p in _rectpack(fit, bw, bh, float("inf"))) if fit else 0)
+    strip = None
+    if not alone:
+        strip = min(max(r[3] + r[1] for r in p.rect_list()) for p in _rectpack(rects, 100 * bw, bh, 1))
+        strip = strip / _SCALE - gap
+    return sheets, strip
 
 
-def _strip_length(parts, height, gap, rotations, seconds):
-    """Our engine on one strip as high as the printable area: its length in mm."""
-    from pipeline.nesting import _Solver, _item
-    items = [_item(str(k), p, rotations) for k, p in enumerate(parts)]
+def _strip_length(parts, width, height, gap, rotations, seconds):
+    """Our engine on one strip as high as the printable area (the sheet's own rotations and
+    shapes): its length in mm."""
+    from pipeline.nesting import _SHAPE_TOL_MM, _item, _sheet_rotations, _Solver
+    items = [_item(str(k), p, _sheet_rotations(p, width, height, rotations), _SHAPE_TOL_MM)
+             for k, p in enumerate(parts)]
     solver = _Solver(strip_height=height + 2 * gap, gap=gap, seed=0,
                      deadline=time.perf_counter() + seconds + 5, max_evaluations=None, workers=None)
     return solver.solve(items, int(seconds)).width - 2 * gap
@@ -111,35 +135,110 @@ def _label_strokes():
     return label_strokes
 
 
+# ------------------------------------------------------------------ real strips
+
+def _sources_key() -> str:
+    """Hash of everything the strips of a job depend on: pipeline/ sources and configs/."""
+    h = hashlib.sha1()
+    for folder, pattern in (("pipeline", "**/*.py"), ("configs", "**/*")):
+        for f in sorted((ROOT / folder).glob(pattern)):
+            if f.is_file():
+                h.update(str(f.relative_to(ROOT)).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _build_real(name: str) -> dict:
+    """The job's parts, as `fabricate` makes them (stages up to strips, no digital twin), and
+    its nesting settings, as `pipeline.stages.nesting_step` resolves them."""
+    from machines.profiles import load_profile
+    from pipeline.config import load_config
+    from pipeline.flatten import flatten_edges
+    from pipeline.patches import build_patches
+    from pipeline.strips import strips_stage
+    from pipeline.surfaces import surface_stage
+    from pipeline.tracing import build_net
+    from pipeline.unfold import unfold
+
+    cfg, _ = load_config(f"{name}.yaml")
+    surface = surface_stage(cfg).surface
+    patches = build_patches(surface, build_net(surface, cfg.net))
+    flat = flatten_edges(surface, patches.unique_edges())
+    quads = unfold(patches.patches, flat, max_iterations=cfg.unfold.max_iterations,
+                   tolerance=cfg.unfold.tolerance, on_failure="report")
+    strips = strips_stage(surface, patches, quads, mode=cfg.strips.mode, material=cfg.material,
+                          visible=cfg.strips.visible, flat=flat, reconstruction=False)
+    profile = load_profile(cfg.machine)
+    sheet = (profile.bed.width_mm, profile.bed.height_mm) if cfg.nesting.sheet == "auto" else cfg.nesting.sheet
+    return dict(parts=list(strips.parts), sheet=tuple(float(v) for v in sheet),
+                margin=max(cfg.nesting.margin_mm, profile.bed.margin_mm), gap=cfg.nesting.gap_mm,
+                rotations=strips.material.allowed_rotations_deg, budget=cfg.nesting.time_budget_s,
+                clearance=max(profile.kerf_mm, profile.blade_offset_mm), seed=cfg.nesting.seed)
+
+
+def real_job(name: str) -> dict:
+    """`_build_real(name)`, from out/bench_cache/<name>-<sources key>.pkl when it is there."""
+    path = CACHE / f"{name}-{_sources_key()}.pkl"
+    if path.exists():
+        with path.open("rb") as fh:
+            return pickle.load(fh)
+    job = _build_real(name)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    for old in CACHE.glob(f"{name}-*.pkl"):
+        old.unlink()
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as fh:
+        pickle.dump(job, fh)
+    tmp.replace(path)
+    return job
+
+
+# ------------------------------------------------------------------ rows
+
+def _jobs():
+    for name, kw, sheet, margin, gap, rotations, budget in CASES:
+        yield name, dict(parts=synthetic_parts(**kw), sheet=sheet, margin=margin, gap=gap,
+                         rotations=rotations, budget=budget, clearance=0.0, seed=0)
+    for name in REAL_JOBS:
+        job = real_job(name)
+        yield f"{name} strips (real, {len(job['parts'])} parts)", job
+
+
 def run() -> list[dict]:
     rows = []
     strokes = _label_strokes()
-    for name, kw, sheet, margin, gap, rotations, budget in CASES:
-        parts = synthetic_parts(**kw)
-        area = sum(p.area for p in parts)
+    for name, job in _jobs():
+        parts, sheet, margin, gap, rotations = (job[k] for k in ("parts", "sheet", "margin", "gap", "rotations"))
         t0 = time.perf_counter()
-        sheets = nest(parts, sheet_size=sheet, margin_mm=margin, gap_mm=gap,
-                      allowed_rotations_deg=rotations, time_budget_s=budget, seed=0, strict=True)
+        sheets = nest(parts, sheet_size=sheet, margin_mm=margin, gap_mm=gap, clearance_mm=job["clearance"],
+                      allowed_rotations_deg=rotations, time_budget_s=job["budget"], seed=job["seed"],
+                      strict=True)
         ours_s = time.perf_counter() - t0
+        # the gap nest() keeps: the machine's clearance plus a margin when that is wider
+        used_gap = max(gap, job["clearance"] + TOL.gap_margin_mm) if job["clearance"] > 0 else gap
+        width, height = sheet[0] - 2 * margin, sheet[1] - 2 * margin
+        pieces = [q for p in parts for q in split_to_fit(p, width, height, rotations)]
+        area = sum(p.area for p in pieces)
         t0 = time.perf_counter()
-        base_sheets, base_strip = _rect_baseline(parts, sheet, margin, gap)
+        base_sheets, base_strip = _rect_baseline(pieces, sheet, margin, used_gap)
         base_s = time.perf_counter() - t0
         sheet_area = sheet[0] * sheet[1]
         util = area / (len(sheets) * sheet_area)
         base_util = area / (base_sheets * sheet_area)
         # a continuous figure beside the sheet count: one strip as high as the printable area
-        height = sheet[1] - 2 * margin
-        strip = _strip_length(parts, height, gap, rotations, _STRIP_SECONDS)
-        strip_util, base_strip_util = area / (strip * height), area / (base_strip * height)
+        strip = _strip_length(pieces, width, height, used_gap, rotations, _STRIP_SECONDS)
+        strip_util = area / (strip * height)
+        base_strip_util = None if base_strip is None else area / (base_strip * height)
         rows.append(row("nesting", name, ours_s, "rectpack min-rect", base_s,
                         sheets=len(sheets), baseline_sheets=base_sheets,
                         utilisation=round(util, 4), baseline_utilisation=round(base_util, 4),
                         utilisation_ratio=round(util / base_util, 3),
-                        lower_bound_sheets=math.ceil(area / ((sheet[0] - 2 * margin) * height)),
+                        lower_bound_sheets=math.ceil(area / (width * height)),
                         per_sheet=",".join(f"{s.utilisation:.2f}" for s in sheets),
+                        strip_sheets=round(strip / (width + 2 * used_gap), 3),
                         strip_utilisation=round(strip_util, 4),
-                        baseline_strip_utilisation=round(base_strip_util, 4),
-                        strip_ratio=round(strip_util / base_strip_util, 3)))
+                        baseline_strip_utilisation=None if base_strip_util is None else round(base_strip_util, 4),
+                        strip_ratio=None if base_strip_util is None else round(strip_util / base_strip_util, 3)))
 
         ours_travel = vp_travel = vp2_travel = 0.0
         ours_t = vp_t = 0.0
@@ -148,7 +247,7 @@ def run() -> list[dict]:
             paths = [p for pp in s.placed for p in part_paths(pp.placed(), text_strokes=strokes)]
             n_paths += len(paths)
             t0 = time.perf_counter()
-            ordered = order_paths(paths)           # the default 2 s limit
+            ordered = order_paths(paths)           # the default time cap (in proportion to the paths)
             ours_t += time.perf_counter() - t0
             ours_travel += travel_length(ordered)
             t0 = time.perf_counter()
@@ -165,5 +264,7 @@ def run() -> list[dict]:
 
 
 if __name__ == "__main__":
+    import sys
     for r in run():
         print(r)
+        sys.stdout.flush()

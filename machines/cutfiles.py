@@ -22,9 +22,11 @@ EXTENSIONS = {"hpgl": ".hpgl", "camm_gl": ".hpgl", "gpgl": ".gpgl", "gcode": ".g
 
 
 def toolpath_of(sheet: Sheet, profile: MachineProfile | None = None, *,
-                time_limit_s: float = 2.0) -> Toolpath:
+                time_limit_s: float | None = None) -> Toolpath:
     """The ordered toolpath of a sheet, labels drawn with the single-stroke font; travel
-    starts at the machine's origin corner when a profile is given, else at the sheet's (0, 0)."""
+    starts at the machine's origin corner when a profile is given, else at the sheet's (0, 0).
+    time_limit_s: cap on the order's improvement (None: in proportion to the path count,
+    `pipeline.toolpath.time_limit_for`)."""
     start = (0.0, 0.0)
     if profile is not None:
         corner = {"bottom_left": (0.0, 0.0), "top_left": (0.0, sheet.height),

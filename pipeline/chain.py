@@ -67,6 +67,8 @@ def run_job(job: Job) -> dict:
         _run_stages(job)
         job.report["timings_s"] = dict(job.timings)
         write_json(job.path("report.json"), job.report)
+        from .report_html import write_report_html
+        write_report_html(job.path, job.report)      # the page a person opens: report.html
     except BaseException as exc:
         _keep_failed(job, exc)
         raise

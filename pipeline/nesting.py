@@ -5,14 +5,21 @@ degrees, counter-clockwise (see `pipeline.toolpath`). Parts must lie inside the 
 (the sheet less `margin_mm` on every side) and keep `gap_mm` from each other.
 
 The engine is spyrrow (sparrow on jagua-rs), a strip packer for irregular, concave shapes with
-a minimum separation, allowed orientations, a time budget and a seed. It packs a strip of fixed
-height and minimises its length; sheets are made from that strip:
-  1. all parts are packed in one strip as high as the printable area (40% of the budget);
-  2. the strip is cut into sheet-long windows, each holding the parts wholly inside it
-     (always a valid layout);
-  3. while time is left, one sheet fewer is tried: the strip's parts in equal-area slices
-     along it, each slice packed on its own sheet, overflow carried to the next slice;
-  4. the last sheet's parts are tried on the emptiest earlier sheet.
+a minimum separation, allowed orientations (free rotation for parts that fit the sheet at any
+angle, else the 1-degree steps at which they do), a time budget and a seed. It packs a strip
+of fixed height and minimises its length; a set of parts fits one sheet when its strip is no
+longer than the sheet. Sheets come from a search on their count (`_pack`):
+  1. all parts are packed in one strip as high as the printable area (25% of the budget);
+     cut into sheet-long windows it is a first valid layout, and its length an estimate of
+     the count;
+  2. at a count k the strip's parts are cut into k slices of equal area along it (or dealt
+     by area when that overflows less), each packed quickly on its own sheet (calls run in
+     parallel threads); parts that stick out go into free room of another sheet, or to the
+     emptiest sheet whose packing takes them, or last to new sheets;
+  3. one more sheet after a failure; the emptiest sheet emptied onto the others; one sheet
+     fewer while a layout on fewer sheets is plausible (`_SHEET_FILL_MIN`) and time is left.
+spyrrow sees each outline grown by up to 0.5 mm and simplified (a tenth of the vertices: its
+set-up time grows with them); the gaps between the true outlines are then at least the gap.
 spyrrow keeps the separation from the strip's edges too, so the strip is the printable area
 grown by the gap on each side. spyrrow ignores holes: no part is nested inside another.
 Every layout is checked with shapely (`validate_sheets`): containment, no overlap, the gap.
@@ -36,8 +43,16 @@ import numpy as np
 from .errors import GeometryError
 from .toolpath import TOL, Label, Part, PlacedPart, Sheet, rotate_translate
 
-_STRIP_SHARE = 0.4           # of the time budget, for the first strip of all parts
-_CALL_OVERHEAD_S = 0.6       # spyrrow's set-up time per call beyond its time budget, about
+_STRIP_SHARE = 0.25          # of the time budget, for the first strip of all parts
+# How much of a sheet's length the parts of a layout fill of a strip packed without sheet
+# boundaries: the boundaries cost part of a part's length each. Measured on the hood's strips
+# (about 250 mm long, a 292.8 mm mat): a strip 2.75 sheets long still took 4 sheets after a
+# minute of search. _SHEET_FILL sets the first count tried, _SHEET_FILL_MIN the fewest worth trying.
+_SHEET_FILL = 0.93
+_SHEET_FILL_MIN = 0.97
+_TRIES = 2                   # attempts at one sheet count before it is given up
+_QUICK_EVALUATIONS = 30_000  # spyrrow evaluations of a quick packing (0.1-0.4 s for a sheet's parts)
+_SHAPE_TOL_MM = 0.25         # outlines given to spyrrow: grown and simplified within this
 # approximate advance of our single-stroke font per character, in capital heights (the font
 # itself lives in machines/, which pipeline/ does not import)
 _LABEL_ADVANCE = 0.95
@@ -300,15 +315,34 @@ def _replace_label(lb: Label, poly, axis: np.ndarray, avoid=None) -> Label | Non
 class _Item:
     key: str
     part: Part
-    shape: list[tuple[float, float]]      # outline about its centroid
+    shape: list[tuple[float, float]]      # outline about `centre`, grown and simplified (spyrrow's)
     centre: np.ndarray
     area: float
     rotations: tuple[float, ...] | None
 
 
-def _item(key: str, part: Part, rotations: Sequence[float] | None) -> _Item:
+def _nest_outline(outline: np.ndarray, tol: float) -> np.ndarray:
+    """(m, 2) polygon containing `outline` ((n, 2) mm), grown by at most about 2 tol and
+    simplified within tol: a real strip has hundreds of vertices and spyrrow's set-up time grows
+    with them (a 24-strip hood: 2.3 s for 438 vertices a part, 0.7 s for 50), while the gap it
+    keeps between the grown shapes only widens by up to 2 tol. The original when nothing
+    simpler contains it."""
+    import shapely
+    poly = shapely.Polygon(outline)
+    if tol <= 0 or len(outline) <= 16 or not poly.is_valid:
+        return np.asarray(outline, dtype=float)
+    for grow in (tol, 2 * tol):
+        s = poly.buffer(grow, join_style="mitre").simplify(tol)
+        if s.geom_type == "Polygon" and s.is_valid and s.contains(poly):
+            pts = np.asarray(s.exterior.coords)[:-1]
+            if len(pts) < len(outline):
+                return pts
+    return np.asarray(outline, dtype=float)
+
+
+def _item(key: str, part: Part, rotations: Sequence[float] | None, tol: float = 0.0) -> _Item:
     centre = part.outline.mean(axis=0)
-    shape = [(float(x), float(y)) for x, y in part.outline - centre]
+    shape = [(float(x), float(y)) for x, y in _nest_outline(part.outline, tol) - centre]
     rot = None if rotations is None else tuple(float(r) for r in (rotations or [0.0]))
     return _Item(key, part, shape, centre, float(abs(part.area)), rot)
 
@@ -343,39 +377,93 @@ class _Layout:
     poses: dict[str, tuple[float, float, float]]   # key -> (rotation, tx, ty) in spyrrow frame
     width: float
 
+    @property
+    def area(self) -> float:
+        return sum(it.area for it in self.items)
+
 
 class _Solver:
+    """spyrrow calls on a shared deadline. Calls given together run in parallel threads
+    (spyrrow releases the GIL), each with its own seed drawn in a fixed order, so a run with
+    `max_evaluations` repeats whatever the threads' timing."""
+
     def __init__(self, *, strip_height: float, gap: float, seed: int, deadline: float,
                  max_evaluations: int | None, workers: int | None):
+        import os
         self.strip_height = strip_height
         self.gap = gap
         self.seed = seed
         self.deadline = deadline
         self.max_evaluations = max_evaluations
-        self.workers = workers
+        cpus = os.cpu_count() or 1
+        self.workers = workers                              # spyrrow's threads per call
+        self.parallel = max(1, cpus // (workers or 1)) if workers else max(1, min(cpus, 8))
+        self.call_workers = workers if workers else max(1, cpus // self.parallel)
         self.calls = 0
+        self.overhead_s = 0.05            # set-up seconds per item beyond the time given, learnt
+        self.quick_s = 0.3                # wall seconds of a round of quick packings, learnt
 
     def left(self) -> float:
         return self.deadline - time.perf_counter()
 
+    def cost(self, n_items: int, seconds: int) -> float:
+        """Expected wall time of one call."""
+        return seconds + self.overhead_s * n_items
+
     def solve(self, items: list[_Item], seconds: float) -> _Layout:
+        return self.solve_many([items], seconds)[0]
+
+    def solve_many(self, batches: list[list[_Item]], seconds: float, *,
+                   quick: bool = False) -> list[_Layout]:
+        """One strip layout per batch of items, `seconds` (whole) of search each, in parallel;
+        quick: at most _QUICK_EVALUATIONS evaluations instead (a fraction of a second)."""
         try:
             import spyrrow
         except ImportError:      # a soft dependency: only nesting needs it
             raise NestingError("nesting needs the spyrrow package (pip install 'spyrrow>=0.10')") from None
-        self.calls += 1
-        sp_items = [spyrrow.Item(it.key, it.shape, demand=1,
-                                 allowed_orientations=None if it.rotations is None else list(it.rotations))
-                    for it in items]
-        inst = spyrrow.StripPackingInstance("sheet", strip_height=self.strip_height, items=sp_items)
-        kwargs = dict(total_computation_time=max(0, int(seconds)), seed=self.seed + self.calls,
-                      min_items_separation=self.gap if self.gap > 0 else None, num_workers=self.workers)
-        if self.max_evaluations is not None:
-            kwargs["max_evaluations"] = self.max_evaluations
-        sol = inst.solve(spyrrow.StripPackingConfig(**kwargs))
-        poses = {pi.id: (float(pi.rotation), float(pi.translation[0]), float(pi.translation[1]))
-                 for pi in sol.placed_items}
-        return _Layout(list(items), poses, float(sol.width))
+        secs = 1 if quick else max(0, int(seconds))
+        evaluations = self.max_evaluations
+        if quick:
+            evaluations = min(evaluations or _QUICK_EVALUATIONS, _QUICK_EVALUATIONS)
+        seeds = []
+        for _ in batches:
+            self.calls += 1
+            seeds.append(self.seed + self.calls)
+
+        def run(job):
+            items, seed = job
+            if not items:
+                return _Layout([], {}, 0.0)
+            t0 = time.perf_counter()
+            sp_items = [spyrrow.Item(it.key, it.shape, demand=1,
+                                     allowed_orientations=None if it.rotations is None else list(it.rotations))
+                        for it in items]
+            inst = spyrrow.StripPackingInstance("sheet", strip_height=self.strip_height, items=sp_items)
+            kwargs = dict(total_computation_time=secs, seed=seed,
+                          min_items_separation=self.gap if self.gap > 0 else None,
+                          num_workers=self.call_workers)
+            if evaluations is not None:
+                kwargs["max_evaluations"] = evaluations
+            sol = inst.solve(spyrrow.StripPackingConfig(**kwargs))
+            poses = {pi.id: (float(pi.rotation), float(pi.translation[0]), float(pi.translation[1]))
+                     for pi in sol.placed_items}
+            spent = time.perf_counter() - t0
+            if spent > secs and not quick:
+                self.overhead_s = max(0.8 * self.overhead_s, min((spent - secs) / len(items), 1.0))
+            return _Layout(list(items), poses, float(sol.width))
+
+        jobs = list(zip(batches, seeds))
+        t0 = time.perf_counter()
+        if len(jobs) == 1 or self.parallel == 1:
+            out = [run(j) for j in jobs]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(max_workers=min(self.parallel, len(jobs))) as pool:
+                out = list(pool.map(run, jobs))
+        if quick:
+            rounds = math.ceil(len(jobs) / self.parallel)
+            self.quick_s = 0.5 * self.quick_s + 0.5 * (time.perf_counter() - t0) / rounds
+        return out
 
 
 def _extent_x(it: _Item, pose: tuple[float, float, float]) -> float:
@@ -414,93 +502,263 @@ def _windows(strip: _Layout, *, limit: float, gap: float) -> list[_Layout]:
     return out
 
 
-def _partition(strip: _Layout, groups: int, *, limit: float, solver: _Solver,
-               seconds: float) -> list[_Layout] | None:
-    """Re-pack the strip's parts as `groups` sheets: consecutive slices of equal part area
-    along the strip, each packed on its own; parts that do not fit go on to the next slice.
-    None when the last slice overflows."""
-    order = sorted(strip.items, key=lambda it: float(np.mean(_extent(it, strip.poses[it.key]))))
-    areas = np.array([it.area for it in order])
-    mid = (np.cumsum(areas) - 0.5 * areas) / areas.sum()
-    slices = [[it for it, m in zip(order, mid) if k / groups <= m < (k + 1) / groups]
-              for k in range(groups)]
-    out: list[_Layout] = []
-    carry: list[_Item] = []
-    for k, sl in enumerate(slices):
-        batch = carry + sl
-        if not batch:
-            continue
-        if solver.left() <= 0:
-            return None
-        lay = solver.solve(batch, seconds)
-        if lay.width > limit + TOL.layout_mm + solver.gap:
-            if k == groups - 1:
-                return None
-            kept = _sub_layout(lay, limit)
-            keys = {it.key for it in kept.items}
-            carry = [it for it in batch if it.key not in keys]
-            lay = kept
-        else:
-            carry = []
-        out.append(lay)
-    return out if not carry else None
-
-
-def _pack(items: list[_Item], *, width: float, height: float, gap: float,
-          solver: _Solver) -> list[_Layout]:
-    """Sheets in the spyrrow frame: strip of height + 2 gap; a sheet is width + 2 gap long."""
-    limit = width + gap          # right edge of the printable area in the spyrrow frame
-    sheet_area = width * height
-    budget = max(solver.left(), 0.0)
-    strip = solver.solve(items, _whole_seconds(_STRIP_SHARE * budget))
-    if strip.width <= limit + gap + TOL.layout_mm:
-        return [strip]
-    layouts = _windows(strip, limit=limit, gap=gap)
-    # slices as dense as the strip need ceil(strip length / sheet length) sheets: try that
-    # first, then one more at a time while it still beats the windows
-    lower = max(math.ceil(sum(it.area for it in items) / sheet_area), 1)
-    target = max(lower, math.ceil(strip.width / (limit + gap)))
-    for groups in range(target, len(layouts)):
-        if solver.left() < _CALL_OVERHEAD_S * groups:
-            break
-        seconds = _whole_seconds(solver.left() / groups - _CALL_OVERHEAD_S)
-        fewer = _partition(strip, groups, limit=limit, solver=solver, seconds=seconds)
-        if fewer is not None:
-            layouts = fewer
-            break
-    return _merge_last(layouts, limit=limit, sheet_area=sheet_area, solver=solver)
-
-
-def _whole_seconds(seconds: float) -> int:
-    """spyrrow takes whole seconds; 0 still builds a (poorer) layout quickly."""
-    return max(0, int(seconds))
-
-
 def _fits_sheet(layout: _Layout, limit: float) -> bool:
     return all(_extent_x(it, layout.poses[it.key]) <= limit + TOL.layout_mm for it in layout.items)
 
 
-def _merge_last(layouts: list[_Layout], *, limit: float, sheet_area: float,
-                solver: _Solver) -> list[_Layout]:
-    """Move the last sheet's parts onto an earlier sheet if they fit there (one sheet fewer)."""
-    while len(layouts) > 1 and solver.left() > 0:
-        last = layouts[-1]
-        need = sum(it.area for it in last.items)
-        order = sorted(range(len(layouts) - 1), key=lambda i: sum(it.area for it in layouts[i].items))
-        merged = False
-        for i in order:
-            if sum(it.area for it in layouts[i].items) + need > 0.95 * sheet_area or solver.left() <= 0:
-                continue
-            result = solver.solve(layouts[i].items + last.items,
-                                  _whole_seconds(min(1.0, solver.left())))
-            if _fits_sheet(result, limit):
-                layouts[i] = result
-                layouts.pop()
-                merged = True
-                break
-        if not merged:
+@dataclass
+class _Packing:
+    """What the sheet-count search shares: the sheet in the spyrrow frame and the solver."""
+    limit: float                 # right edge of the printable area (x), spyrrow frame
+    sheet_area: float            # printable area, mm^2
+    solver: _Solver
+
+    def call_seconds(self, calls: int, items: int, share: float = 0.6) -> int:
+        """Whole seconds (0 to 3) per call for `calls` calls of about `items` items each, run
+        `solver.parallel` at a time, in `share` of the time left (the rest is for placing
+        what did not fit); at least 1 when that fits in the time left, as 0 packs poorly."""
+        rounds = max(math.ceil(calls / self.solver.parallel), 1)
+        left = self.solver.left()
+        per = share * left / rounds - self.solver.overhead_s * items
+        floor = 1 if left > rounds * (1.0 + self.solver.overhead_s * items) else 0
+        return max(floor, min(3, int(per)))
+
+
+def _slices(order: list[_Item], groups: int) -> list[list[_Item]]:
+    """`order` cut into `groups` consecutive runs of about equal part area."""
+    areas = np.array([it.area for it in order])
+    mid = (np.cumsum(areas) - 0.5 * areas) / areas.sum()
+    runs = [[it for it, m in zip(order, mid) if k / groups <= m < (k + 1) / groups]
+            for k in range(groups)]
+    return [r for r in runs if r]
+
+
+def _dealt(items: list[_Item], groups: int) -> list[list[_Item]]:
+    """The parts dealt largest first, each to the group with the least area so far."""
+    piles: list[list[_Item]] = [[] for _ in range(groups)]
+    load = np.zeros(groups)
+    for it in sorted(items, key=lambda it: -it.area):
+        g = int(np.argmin(load))
+        piles[g].append(it)
+        load[g] += it.area
+    return [p for p in piles if p]
+
+
+def _attempt(groupings: list[list[list[_Item]]], pk: _Packing, seconds: int, *,
+             worth: int) -> list[_Layout]:
+    """Sheets for the parts, each group of a grouping packed on its own sheet (all in
+    parallel); parts that do not fit their sheet then go to the emptiest sheet that takes
+    them, and a last resort makes more sheets: the answer is always valid, and it has
+    len(groups) sheets on success. worth: the most sheets an answer may have to be of use.
+
+    Groups are packed quickly (`_QUICK_EVALUATIONS`): moving the parts that stick out of an
+    overfull sheet to the others is cheaper, and on the hood and the ellipsoid more often
+    right, than packing that sheet again for `seconds`. No grouping wins on every job, so
+    while sheets overflow (and time is left) the next grouping is packed too, and the one
+    that overflows least is kept."""
+    best, best_over = None, math.inf
+    for groups in groupings:
+        if best is not None and (best_over == 0 or pk.solver.left() < 3 * pk.solver.quick_s):
             break
+        layouts = pk.solver.solve_many(groups, seconds, quick=True)
+        over = sum(max(0.0, _right(lay) - pk.limit) for lay in layouts)
+        if over < best_over:
+            best, best_over = layouts, over
+    kept, spill = [], []
+    for lay in best:
+        if _fits_sheet(lay, pk.limit):
+            kept.append(lay)
+        else:
+            sub = _sub_layout(lay, pk.limit)
+            keys = {it.key for it in sub.items}
+            spill.extend(it for it in lay.items if it.key not in keys)
+            if sub.items:
+                kept.append(sub)
+    return _place_rest(kept, spill, pk, seconds=min(seconds, 1), worth=worth)
+
+
+def _right(layout: _Layout) -> float:
+    """The right-most x of the parts of a layout (spyrrow frame)."""
+    return max((_extent_x(it, layout.poses[it.key]) for it in layout.items), default=0.0)
+
+
+def _drop_in(layout: _Layout, it: _Item, pk: _Packing) -> _Layout | None:
+    """`layout` with `it` put into free room without moving the others, or None.
+
+    No search: the part is covered by discs of one radius r centred along it (bins of its
+    mean width along its long axis); the centres where every disc keeps the gap from the
+    placed parts and the edges are the free room eroded by r, moved by each disc's offset and
+    intersected, one polygon per rotation tried (the allowed ones, or every 15 degrees when
+    free). A point of it is then checked exactly (shapely distances) before it is taken."""
+    import shapely
+    import shapely.affinity
+    gap = pk.solver.gap
+    top = pk.solver.strip_height - gap
+    shape = np.asarray(it.shape)
+    placed = [shapely.Polygon(rotate_translate(np.asarray(o.shape), *layout.poses[o.key])) for o in layout.items]
+    obstacles = shapely.unary_union(placed) if placed else shapely.Polygon()
+    box = shapely.box(gap, gap, pk.limit, top)
+    # the disc cover, in the part's frame
+    centred = shape - shape.mean(axis=0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    normal = np.array([-axis[1], axis[0]])
+    t, u = shape @ axis, shape @ normal
+    length = float(np.ptp(t))
+    width = max(it.area / max(length, 1e-9), 1e-3)
+    edges = np.linspace(t.min(), t.max(), max(1, math.ceil(length / width)) + 1)
+    centres, radius = [], 0.0
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
+        if not sel.any():
+            continue
+        u0, u1 = float(u[sel].min()), float(u[sel].max())
+        centres.append(axis * 0.5 * (lo + hi) + normal * 0.5 * (u0 + u1))
+        radius = max(radius, 0.5 * math.hypot(hi - lo, u1 - u0))
+    room = box.buffer(-radius, join_style="mitre")
+    if not obstacles.is_empty:
+        room = room.difference(obstacles.buffer(gap + radius * 1.01 + 0.05, quad_segs=16))
+    if room.is_empty:
+        return None
+    rotations = it.rotations if it.rotations is not None else tuple(np.arange(0.0, 360.0, 15.0))
+    if len(rotations) > 24:
+        rotations = tuple(rotations[int(k)] for k in np.linspace(0, len(rotations) - 1, 24))
+    for rot in rotations:
+        offsets = rotate_translate(np.asarray(centres), float(rot), 0.0, 0.0)
+        valid = room
+        for dx, dy in offsets:
+            valid = valid.intersection(shapely.affinity.translate(room, -dx, -dy))
+            if valid.is_empty:
+                break
+        if valid.is_empty:
+            continue
+        c = valid.representative_point()
+        poly = shapely.Polygon(rotate_translate(shape, float(rot), c.x, c.y))
+        if box.contains(poly) and (obstacles.is_empty or obstacles.distance(poly) >= gap + TOL.layout_mm):
+            poses = dict(layout.poses)
+            poses[it.key] = (float(rot), float(c.x), float(c.y))
+            return _Layout(layout.items + [it], poses, layout.width)
+    return None
+
+
+def _place_rest(layouts: list[_Layout], rest: list[_Item], pk: _Packing, *, seconds: int,
+                worth: int) -> list[_Layout]:
+    """Add the parts of `rest` (largest first) to the sheets of `layouts`, each to the
+    emptiest sheet that still takes it: dropped into free room (`_drop_in`) if it can be,
+    else quick packings of the sheets with room for it, the
+    emptiest first (`solver.parallel` at a time), then `seconds` on the sheets that came
+    closest; what no sheet takes goes on new sheets (windows of one strip of it). Once that
+    makes the answer longer than `worth` sheets the rest goes there untried."""
+    layouts = list(layouts)
+    left = sorted(rest, key=lambda it: -it.area)
+    homeless: list[_Item] = []
+    for it in left:
+        if homeless and len(layouts) + 1 > worth:
+            homeless.append(it)
+            continue
+        cands = sorted((i for i, lay in enumerate(layouts) if lay.area + it.area <= 0.95 * pk.sheet_area),
+                       key=lambda i: layouts[i].area)
+        placed = False
+        for i in cands:                  # free room first: no packing needed
+            dropped = _drop_in(layouts[i], it, pk)
+            if dropped is not None:
+                layouts[i] = dropped
+                placed = True
+                break
+        tried, widths = [], []
+        for b0 in range(0, len(cands), pk.solver.parallel):
+            if placed or pk.solver.left() < pk.solver.quick_s:
+                break
+            batch = cands[b0:b0 + pk.solver.parallel]
+            results = pk.solver.solve_many([layouts[i].items + [it] for i in batch], seconds, quick=True)
+            for i, res in zip(batch, results):
+                tried.append(i)
+                widths.append(res.width)
+                if _fits_sheet(res, pk.limit):
+                    layouts[i] = res
+                    placed = True
+                    break
+        if not placed and tried:
+            closest = [tried[j] for j in np.argsort(widths)[:pk.solver.parallel]]
+            if pk.solver.left() > pk.solver.cost(len(layouts[closest[0]].items) + 1, seconds):
+                results = pk.solver.solve_many([layouts[i].items + [it] for i in closest], seconds)
+                for i, res in zip(closest, results):
+                    if _fits_sheet(res, pk.limit):
+                        layouts[i] = res
+                        placed = True
+                        break
+        if not placed:
+            homeless.append(it)
+    if homeless:
+        strip = pk.solver.solve(homeless, 0)
+        layouts.extend(_windows(strip, limit=pk.limit, gap=pk.solver.gap))
     return layouts
+
+
+def _empty_one(layouts: list[_Layout], pk: _Packing) -> list[_Layout] | None:
+    """One sheet fewer by moving the parts of the emptiest sheet onto the others, or None."""
+    k = min(range(len(layouts)), key=lambda i: layouts[i].area)
+    others = layouts[:k] + layouts[k + 1:]
+    if layouts[k].area + sum(lay.area for lay in others) > 0.95 * pk.sheet_area * len(others):
+        return None
+    out = _place_rest(others, layouts[k].items, pk, seconds=1, worth=len(layouts) - 1)
+    return out if len(out) < len(layouts) else None
+
+
+def _pack(items: list[_Item], *, width: float, height: float, gap: float,
+          solver: _Solver) -> list[_Layout]:
+    """Sheets in the spyrrow frame: a strip of height + 2 gap; a sheet is width + 2 gap long.
+
+    Fewest sheets first, by a search on the sheet count k:
+      1. one strip of all parts (`_STRIP_SHARE` of the budget): an order of the parts that
+         keeps neighbours together, and its length L in sheet lengths; its windows
+         (`_windows`) are the first valid answer;
+      2. `_attempt` at k = L / `_SHEET_FILL` (rounded up) unless the windows are as few;
+         one more after a failure;
+      3. the emptiest sheet's parts moved onto the others (`_empty_one`), while that works;
+      4. one sheet fewer than the best while L <= (k - 1) `_SHEET_FILL_MIN` (a layout on
+         fewer sheets is then unlikely) and time is left, `_TRIES` attempts at each count
+         (slices of the strip, then parts dealt by area; more time on the second).
+    The search stops when it has nothing plausible left to try, often well inside the budget.
+    """
+    pk = _Packing(limit=width + gap, sheet_area=width * height, solver=solver)
+    sheet_len = width + 2 * gap
+    lower = max(math.ceil(sum(it.area for it in items) / pk.sheet_area - 1e-9), 1)
+    strip_s = max(1 if solver.left() > 2.0 else 0,
+                  int(_STRIP_SHARE * solver.left() - solver.overhead_s * len(items)))
+    strip = solver.solve(items, strip_s)
+    if strip.width <= sheet_len + TOL.layout_mm:
+        return [strip]
+    best = _windows(strip, limit=pk.limit, gap=gap)
+    order = sorted(items, key=lambda it: float(np.mean(_extent(it, strip.poses[it.key]))))
+    length = strip.width / sheet_len
+    floor = max(lower, math.ceil(length / _SHEET_FILL_MIN - 1e-9))   # plausible fewest
+    tries: dict[int, int] = {}
+
+    def attempt(k: int) -> None:
+        nonlocal best
+        n = tries.get(k, 0)
+        tries[k] = n + 1
+        groupings = [_slices(order, k), _dealt(items, k)]
+        if n % 2:
+            groupings.reverse()
+        result = _attempt(groupings, pk, pk.call_seconds(k, max(1, len(items) // k)) + n,
+                          worth=len(best) - 1)
+        if len(result) < len(best):
+            best = result
+
+    k = max(floor, math.ceil(length / _SHEET_FILL - 1e-9))
+    while k < len(best) and solver.left() > 0 and tries.get(k, 0) == 0:
+        attempt(k)
+        k = k + 1 if len(best) > k else k
+    while len(best) > floor and solver.left() > 0:
+        fewer = _empty_one(best, pk)
+        if fewer is None:
+            break
+        best = fewer
+    while len(best) > floor and solver.left() > solver.cost(len(items), 1) \
+            and tries.get(len(best) - 1, 0) < _TRIES:
+        attempt(len(best) - 1)
+    return sorted(best, key=lambda lay: -lay.area)
 
 
 # ------------------------------------------------------------------ public API
@@ -535,7 +793,7 @@ def nest(parts: Sequence[Part], *, sheet_size: tuple[float, float], margin_mm: f
         pieces.extend(split_to_fit(p, width, height, allowed_rotations_deg))
     if not pieces:
         return []
-    items = [_item(f"{k}", p, _sheet_rotations(p, width, height, allowed_rotations_deg))
+    items = [_item(f"{k}", p, _sheet_rotations(p, width, height, allowed_rotations_deg), _SHAPE_TOL_MM)
              for k, p in enumerate(pieces)]
     solver = _Solver(strip_height=height + 2 * gap, gap=gap, seed=seed,
                      deadline=t0 + time_budget_s, max_evaluations=max_evaluations, workers=num_workers)

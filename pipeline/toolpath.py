@@ -10,7 +10,8 @@ placed: the placed point is R(rotation_deg) @ p + (x, y), rotation about the par
 Cut order (`order_paths`): every inner feature of a part (holes, score lines, labels, marks)
 comes before the outline that frees it; within that rule, travel is kept short by a nearest
 neighbour tour (closed contours entered at their nearest vertex, open paths from either end)
-improved by 2-opt segment reversals and re-chosen entry points.
+improved by 2-opt segment reversals, or-opt block moves towards near neighbours and re-chosen
+entry points, until a local optimum (or a time cap in proportion to the path count).
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ class Tolerances:
     overlap_mm2: float = 1e-6     # intersection area counted as an overlap
     gap_margin_mm: float = 0.5    # added to the kerf or blade clearance for the minimum gap
     arc_step_deg: float = 10.0    # swivel arcs and kerf buffers are drawn in steps of this
+    label_inset_mm: float = 0.2   # label strokes are kept this far inside their part
 
 
 TOL = Tolerances()
@@ -279,7 +281,11 @@ TextStrokes = Callable[[Label], Sequence[np.ndarray]]
 
 
 def part_paths(part: Part, *, text_strokes: TextStrokes | None = None) -> list[Path]:
-    """The unordered paths of one (placed) part: holes, score lines, label strokes, outline."""
+    """The unordered paths of one (placed) part: holes, score lines, label strokes, outline.
+
+    Label strokes are kept TOL.label_inset_mm inside the part (outside its holes): the part of
+    a stroke beyond is dropped. A label too big for a small quad at a strip's tip would
+    otherwise be drawn across the cut and onto the neighbouring part, a gap away."""
     paths = [Path("cut", h, True, part.id, "hole") for h in part.holes]
     for s in part.score:
         paths.append(Path("score", s, False, part.id, "score"))
@@ -289,18 +295,44 @@ def part_paths(part: Part, *, text_strokes: TextStrokes | None = None) -> list[P
         if text_strokes is None:
             raise ToolpathError(f"part {part.id} has labels: pass text_strokes "
                                 "(machines.font.label_strokes) to draw them")
+        inside = _LabelClip(part)
         for label in part.labels:
             for stroke in text_strokes(label):
-                paths.append(Path("label", stroke, False, part.id, "label"))
+                for piece in inside.clip(stroke):
+                    paths.append(Path("label", piece, False, part.id, "label"))
     paths.append(Path("cut", part.outline, True, part.id, "outline"))
     return paths
 
 
+class _LabelClip:
+    """Clips label strokes to a part shrunk by TOL.label_inset_mm (built on first need)."""
+
+    def __init__(self, part: Part):
+        self.part = part
+        self.region = None
+
+    def clip(self, stroke: np.ndarray) -> list[np.ndarray]:
+        import shapely
+        if self.region is None:
+            self.region = self.part.polygon().buffer(-TOL.label_inset_mm)
+            shapely.prepare(self.region)
+        line = shapely.LineString(stroke)
+        if self.region.contains(line):
+            return [stroke]
+        out = []
+        cut = self.region.intersection(line)
+        for g in getattr(cut, "geoms", [cut]):
+            if g.geom_type == "LineString" and g.length > TOL.label_inset_mm:
+                out.append(np.asarray(g.coords))
+        return out
+
+
 def sheet_toolpath(sheet: Sheet, *, text_strokes: TextStrokes | None = None,
                    start: tuple[float, float] = (0.0, 0.0), optimise: bool = True,
-                   time_limit_s: float = 2.0) -> Toolpath:
+                   time_limit_s: float | None = None) -> Toolpath:
     """The ordered paths of a sheet: inner features before the outline that frees a part,
-    travel kept short (nearest neighbour, then 2-opt unless `optimise` is False)."""
+    travel kept short (nearest neighbour, then 2-opt and or-opt unless `optimise` is False;
+    time_limit_s caps that, None: `time_limit_for` the path count)."""
     paths: list[Path] = []
     for pp in sheet.placed:
         paths.extend(part_paths(pp.placed(), text_strokes=text_strokes))
@@ -337,22 +369,32 @@ def check_order(paths: Sequence[Path]) -> None:
 
 
 def order_paths(paths: Sequence[Path], *, start: Sequence[float] = (0.0, 0.0),
-                two_opt: bool = True, time_limit_s: float = 2.0) -> list[Path]:
+                two_opt: bool = True, time_limit_s: float | None = None) -> list[Path]:
     """Reorder (and re-enter or reverse) paths for short travel, inner features before outlines.
 
     Closed paths may start at any of their vertices and open paths may be reversed; the shape
     of every path is unchanged. Returns new Path objects.
+
+    Method: a nearest neighbour tour from `start` (a part's outline becomes available once its
+    inner features are done), then rounds of 2-opt (segment reversals, first improvement),
+    or-opt (blocks of 1 to 3 paths moved next to one of their 10 nearest neighbours, either
+    way round) and re-chosen entry points, every move keeping each feature before its outline,
+    until a round gains nothing. two_opt False: the nearest neighbour tour only.
+    time_limit_s: a cap on the improvement (default `time_limit_for(len(paths))`); the
+    rounds usually end at a local optimum well before it.
     """
     paths = list(paths)
     n = len(paths)
     if n == 0:
         return []
-    t_end = time.perf_counter() + max(time_limit_s, 0.0)
+    limit = time_limit_for(n) if time_limit_s is None else max(time_limit_s, 0.0)
+    t_end = time.perf_counter() + limit
     start = np.asarray(start, dtype=float)
     group, is_outline = _precedence(paths)
-    order, entry = _nearest_neighbour(paths, start, group, is_outline)
     if two_opt:
-        order, entry = _improve(paths, order, entry, start, group, is_outline, t_end)
+        order, entry = _outlines_last(paths, start, group, is_outline, t_end)
+    else:
+        order, entry = _nearest_neighbour(paths, start, group, is_outline)
     out = []
     for i, e in zip(order, entry):
         p = paths[i]
@@ -362,6 +404,12 @@ def order_paths(paths: Sequence[Path], *, start: Sequence[float] = (0.0, 0.0),
             pts = p.points[::-1] if e else p.points
         out.append(Path(p.layer, pts, p.closed, p.part_id, p.role))
     return out
+
+
+def time_limit_for(n_paths: int) -> float:
+    """Default cap in seconds on improving the order of `n_paths` paths: 0.2 s + 2 ms a path
+    (a 700-path sheet of hood strips reaches its local optimum in about 0.3 s)."""
+    return 0.2 + 2e-3 * n_paths
 
 
 def _nearest_neighbour(paths, start, group, is_outline):
@@ -418,18 +466,75 @@ def _nearest_neighbour(paths, start, group, is_outline):
     return np.array(order), np.array(entry)
 
 
-def _endpoints(paths, order, entry):
-    E = np.empty((len(order), 2))
-    X = np.empty((len(order), 2))
-    for k, (i, e) in enumerate(zip(order, entry)):
-        p = paths[i]
-        if p.closed:
-            E[k] = X[k] = p.points[e]
-        elif e:
-            E[k], X[k] = p.points[-1], p.points[0]
-        else:
-            E[k], X[k] = p.points[0], p.points[-1]
-    return E, X
+def _outlines_last(paths, start, group, is_outline, t_end):
+    """(order, entry): a tour of every path but the outlines, improved free of the precedence
+    rule; each outline then put where it costs least after its part's last feature (entered
+    at its best vertex); then the whole improved under the rule."""
+    sc = complex(start[0], start[1])
+    inner = np.flatnonzero(~is_outline)
+    outl = np.flatnonzero(is_outline)
+    if len(inner) == 0 or len(outl) == 0:
+        order, entry = _nearest_neighbour(paths, start, group, is_outline)
+        return _improve(_Geometry(paths), order, entry, sc, group, is_outline, t_end)
+    sub = [paths[i] for i in inner]
+    free = np.full(len(sub), -1, dtype=int)
+    none = np.zeros(len(sub), dtype=bool)
+    o, e = _nearest_neighbour(sub, start, free, none)
+    o, e = _improve(_Geometry(sub), o, e, sc, free, none, t_end)
+    order, entry = list(inner[o]), list(e)
+    geo = _Geometry(paths)
+    # outlines of parts whose last feature comes late first: they have the fewest gaps
+    last_of = {}
+    for k, i in enumerate(order):
+        if group[i] >= 0:
+            last_of[int(group[i])] = k
+    for i in sorted(outl, key=lambda i: -last_of.get(int(group[i]), -1)):
+        E, X = geo.ends(np.array(order), np.array(entry))
+        pos_g = np.flatnonzero(group[np.array(order)] == group[i])
+        lo = int(pos_g.max()) if len(pos_g) else -1        # gap a: after position a
+        gaps = np.arange(lo, len(order))
+        A = np.where(gaps < 0, sc, X[np.maximum(gaps, 0)])
+        has_b = gaps + 1 < len(order)
+        B = E[np.minimum(gaps + 1, len(order) - 1)]
+        v = geo.vertices[geo.offset[i]:geo.offset[i] + geo.count[i]]
+        cost = np.abs(A[:, None] - v[None, :]) + np.where(has_b[:, None], np.abs(v[None, :] - B[:, None]), 0.0) \
+            - np.where(has_b, np.abs(A - B), 0.0)[:, None]
+        g, vk = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        order.insert(int(gaps[g]) + 1, int(i))
+        entry.insert(int(gaps[g]) + 1, int(vk))
+    return _improve(geo, np.array(order), np.array(entry), sc, group, is_outline, t_end)
+
+
+class _Geometry:
+    """What the improvement moves read of the paths, as complex numbers x + iy (one ufunc
+    call gives distances): first and last points, and the vertices of closed paths."""
+
+    def __init__(self, paths: Sequence[Path]):
+        self.closed = np.array([p.closed for p in paths], dtype=bool)
+        first = np.array([p.points[0] for p in paths])
+        last = np.array([p.points[-1] for p in paths])
+        self.p0 = first[:, 0] + 1j * first[:, 1]
+        self.p1 = last[:, 0] + 1j * last[:, 1]
+        counts = np.array([len(p.points) if p.closed else 0 for p in paths])
+        self.offset = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        self.count = counts
+        verts = [p.points for p in paths if p.closed]
+        v = np.vstack(verts) if verts else np.zeros((1, 2))
+        self.vertices = v[:, 0] + 1j * v[:, 1]
+        self.paths = paths
+
+    def ends(self, order: np.ndarray, entry: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(E, X): complex entry and exit point of each position of the tour."""
+        c = self.closed[order]
+        at = self.vertices[np.where(c, self.offset[order] + entry * c, 0)]
+        rev = entry.astype(bool)
+        E = np.where(c, at, np.where(rev, self.p1[order], self.p0[order]))
+        X = np.where(c, at, np.where(rev, self.p0[order], self.p1[order]))
+        return E, X
+
+
+def _cost(E: np.ndarray, X: np.ndarray, start: complex) -> float:
+    return float(abs(E[0] - start) + np.abs(E[1:] - X[:-1]).sum())
 
 
 def _jmax(order, group, is_outline) -> np.ndarray:
@@ -454,137 +559,196 @@ def _jmax(order, group, is_outline) -> np.ndarray:
     return best - 1
 
 
-def _tour_cost(E, X, start) -> float:
-    prev = np.vstack([start, X[:-1]])
-    return float(np.sum(np.linalg.norm(E - prev, axis=1)))
-
-
-def _improve(paths, order, entry, start, group, is_outline, t_end):
+def _improve(geo: _Geometry, order, entry, start: complex, group, is_outline, t_end):
     order = order.copy()
     entry = entry.copy()
-    best_cost = _tour_cost(*_endpoints(paths, order, entry), start)
-    for _round in range(8):
-        order, entry = _two_opt(paths, order, entry, start, group, is_outline, t_end)
-        order, entry = _or_opt(paths, order, entry, start, group, is_outline, t_end)
-        entry = _reenter(paths, order, entry, start)
-        cost = _tour_cost(*_endpoints(paths, order, entry), start)
+    best_cost = _cost(*geo.ends(order, entry), start)
+    nbrs = _neighbours(geo.paths)
+    for _round in range(12):
+        order, entry = _two_opt(geo, order, entry, start, group, is_outline, t_end)
+        order, entry = _or_opt(geo, order, entry, start, group, is_outline, t_end, nbrs)
+        entry = _reenter(geo, order, entry, start)
+        cost = _cost(*geo.ends(order, entry), start)
         if cost >= best_cost - 1e-9 or time.perf_counter() > t_end:
-            best_cost = min(cost, best_cost)
             break
         best_cost = cost
     return order, entry
 
 
-def _two_opt(paths, order, entry, start, group, is_outline, t_end):
-    """Segment reversals that shorten travel and keep the precedence (first improvement)."""
+def _two_opt(geo: _Geometry, order, entry, start: complex, group, is_outline, t_end):
+    """Segment reversals that shorten travel and keep the precedence: for each i the best j
+    (one vectorised row), taken when it gains; sweeps until none does or time is up."""
     n = len(order)
     if n < 2:
         return order, entry
-    E, X = _endpoints(paths, order, entry)
-    closed = np.array([paths[i].closed for i in order])
-    improved = True
+    E, X = geo.ends(order, entry)
+    closed = geo.closed[order]
+    active = np.ones(len(geo.closed), dtype=bool)   # don't-look bits: a row with no gain
+    improved = True                                 # is skipped until a move touches it
     while improved and time.perf_counter() < t_end:
         improved = False
         jmax = _jmax(order, group, is_outline)
         for i in range(n):
             jm = int(jmax[i])
-            if jm < i:
+            if jm < i or not active[order[i]]:
                 continue
             P = start if i == 0 else X[i - 1]
-            js = np.arange(i, jm + 1)
-            nxt_ok = js + 1 < n
-            Enext = E[np.minimum(js + 1, n - 1)]
-            old = np.linalg.norm(P - E[i]) + np.where(nxt_ok, np.linalg.norm(X[js] - Enext, axis=1), 0.0)
-            new = np.linalg.norm(P - X[js], axis=1) + np.where(nxt_ok, np.linalg.norm(E[i] - Enext, axis=1), 0.0)
-            delta = new - old
-            k = int(np.argmin(delta))
-            if delta[k] < -1e-9:
-                j = int(js[k])
-                seg = slice(i, j + 1)
+            sx = X[i:jm + 1]                       # exits of the candidate segment ends j
+            ne = E[i + 1:jm + 2]                   # entries after them (one fewer at the end)
+            k = len(ne)
+            delta = np.abs(P - sx) - abs(P - E[i])
+            delta[:k] += np.abs(E[i] - ne) - np.abs(sx[:k] - ne)
+            b = int(np.argmin(delta))
+            if delta[b] >= -1e-9:
+                active[order[i]] = False
+            else:
+                seg = slice(i, i + b + 1)
+                active[order[[max(i - 1, 0), i, i + b, min(i + b + 1, n - 1)]]] = True
                 order[seg] = order[seg][::-1].copy()
-                flip = entry[seg][::-1].copy()
                 c = closed[seg][::-1].copy()
+                flip = entry[seg][::-1].copy()
                 flip[~c] = 1 - flip[~c]
                 entry[seg] = flip
                 closed[seg] = c
                 E[seg], X[seg] = X[seg][::-1].copy(), E[seg][::-1].copy()
                 jmax = _jmax(order, group, is_outline)
                 improved = True
-            if time.perf_counter() > t_end:
+            if (i & 63) == 0 and time.perf_counter() > t_end:
                 break
     return order, entry
 
 
-def _or_opt(paths, order, entry, start, group, is_outline, t_end, max_block: int = 3):
-    """Move blocks of 1..max_block consecutive paths elsewhere (optionally reversed) where
-    that shortens travel and keeps every inner feature before its part's outline."""
+def _neighbours(paths, k: int = 10) -> list[np.ndarray]:
+    """For each path, the indices of up to k other paths whose ends lie nearest its own
+    (open: its two ends; closed: up to 16 of its vertices), nearest first: the candidates
+    of or-opt moves."""
+    from scipy.spatial import cKDTree
+    ports, owner = [], []
+    for i, p in enumerate(paths):
+        pts = p.points if p.closed else p.points[[0, -1]]
+        if len(pts) > 16:
+            pts = pts[np.linspace(0, len(pts) - 1, 16).astype(int)]
+        ports.append(pts)
+        owner.append(np.full(len(pts), i))
+    P = np.vstack(ports)
+    owner = np.concatenate(owner)
+    n = len(paths)
+    kq = min(len(P), 3 * k + 17)
+    dist, idx = cKDTree(P).query(P, k=kq)
+    node = np.repeat(owner, kq)
+    near = owner[idx.reshape(-1)]
+    d = dist.reshape(-1)
+    keep = near != node
+    node, near, d = node[keep], near[keep], d[keep]
+    o = np.lexsort((d, node))                       # by path, then distance
+    node, near = node[o], near[o]
+    _, first = np.unique(node * n + near, return_index=True)
+    first = np.sort(first)                          # each pair at its smallest distance
+    node, near = node[first], near[first]
+    rank = np.arange(len(node)) - np.searchsorted(node, node)
+    node, near = node[rank < k], near[rank < k]
+    return np.split(near, np.searchsorted(node, np.arange(1, n)))
+
+
+def _or_opt(geo: _Geometry, order, entry, start: complex, group, is_outline, t_end,
+            nbrs: list[np.ndarray], max_block: int = 3):
+    """Move blocks of 1..max_block consecutive paths next to one of the nearest neighbours of
+    their first or last path (optionally reversed) where that shortens travel and keeps
+    every inner feature before its part's outline; sweeps until no move helps or time is up."""
     n = len(order)
     if n < 3:
         return order, entry
-    closed_of = np.array([p.closed for p in paths])
-    E, X = _endpoints(paths, order, entry)
+    order, entry = order.copy(), entry.copy()
+    E, X = geo.ends(order, entry)
+    pos = np.empty(len(geo.closed), dtype=int)
+    pos[order] = np.arange(n)
+    precedence = bool((group >= 0).any())
+    # don't-look bits per block length: a block start with no gain is skipped until a move
+    # changes its surroundings
+    active = np.ones((max_block + 1, len(geo.closed)), dtype=bool)
     improved = True
+    steps = 0
     while improved and time.perf_counter() < t_end:
         improved = False
         for L in range(1, max_block + 1):
             i = 0
             while i + L <= n:
-                if time.perf_counter() > t_end:
+                steps += 1
+                if (steps & 63) == 0 and time.perf_counter() > t_end:
                     return order, entry
-                blk = slice(i, i + L)
-                prev = start if i == 0 else X[i - 1]
-                has_next = i + L < n
-                gain = np.linalg.norm(prev - E[i])
-                if has_next:
-                    gain += np.linalg.norm(X[i + L - 1] - E[i + L]) - np.linalg.norm(prev - E[i + L])
-                rest = np.concatenate([np.arange(0, i), np.arange(i + L, n)])
-                m = len(rest)
-                # gaps q = 0..m: between exit A[q] and entry B[q] of the sequence without the block
-                A = np.vstack([start[None, :], X[rest]])
-                B = np.vstack([E[rest], np.full((1, 2), np.nan)])
-                has_b = np.arange(m + 1) < m
-                ab = np.where(has_b, np.linalg.norm(A - np.nan_to_num(B), axis=1), 0.0)
-                bE = np.where(has_b, np.linalg.norm(X[i + L - 1] - np.nan_to_num(B), axis=1), 0.0)
-                fwd = np.linalg.norm(A - E[i], axis=1) + bE - ab
-                bR = np.where(has_b, np.linalg.norm(E[i] - np.nan_to_num(B), axis=1), 0.0)
-                rev = np.linalg.norm(A - X[i + L - 1], axis=1) + bR - ab
-                qlo, qhi, can_rev = _insert_window(order, i, L, group, is_outline, m)
-                q = np.arange(m + 1)
-                ok = (q >= qlo) & (q <= qhi) & (q != i)
-                fwd = np.where(ok, fwd, np.inf)
-                rev = np.where(ok & can_rev, rev, np.inf)
-                kf, kr = int(np.argmin(fwd)), int(np.argmin(rev))
-                best, q_best, reverse = (fwd[kf], kf, False) if fwd[kf] <= rev[kr] else (rev[kr], kr, True)
-                if best - gain < -1e-9:
-                    block_o = order[blk].copy()
-                    block_e = entry[blk].copy()
-                    bE, bX = E[blk].copy(), X[blk].copy()
-                    if reverse:
-                        block_o = block_o[::-1]
-                        block_e = block_e[::-1]
-                        flip = ~closed_of[block_o]
-                        block_e[flip] = 1 - block_e[flip]
-                        bE, bX = bX[::-1], bE[::-1]
-                    ro, re_, rE, rX = order[rest], entry[rest], E[rest], X[rest]
-                    order = np.concatenate([ro[:q_best], block_o, ro[q_best:]])
-                    entry = np.concatenate([re_[:q_best], block_e, re_[q_best:]])
-                    E = np.concatenate([rE[:q_best], bE, rE[q_best:]])
-                    X = np.concatenate([rX[:q_best], bX, rX[q_best:]])
-                    improved = True
-                else:
+                if not active[L, order[i]]:
                     i += 1
+                    continue
+                first, last = E[i], X[i + L - 1]
+                prev = start if i == 0 else X[i - 1]
+                gain = abs(prev - first)
+                if i + L < n:
+                    gain += abs(last - E[i + L]) - abs(prev - E[i + L])
+                if gain <= 1e-9:
+                    active[L, order[i]] = False
+                    i += 1
+                    continue
+                pc = pos[np.concatenate([nbrs[order[i]], nbrs[order[i + L - 1]]])]
+                # gap a: between positions a and a + 1 (a = -1: before the first); a in
+                # [i - 1, i + L - 1] is the block's own place or inside it
+                gaps = np.concatenate([pc - 1, pc])
+                gaps = np.unique(gaps[(gaps < i - 1) | (gaps > i + L - 1)])
+                if len(gaps) == 0:
+                    active[L, order[i]] = False
+                    i += 1
+                    continue
+                A = np.where(gaps < 0, start, X[np.maximum(gaps, 0)])
+                has_b = gaps + 1 < n
+                B = E[np.minimum(gaps + 1, n - 1)]
+                ab = np.where(has_b, np.abs(A - B), 0.0)
+                fwd = np.abs(A - first) + np.where(has_b, np.abs(last - B), 0.0) - ab
+                rev = np.abs(A - last) + np.where(has_b, np.abs(first - B), 0.0) - ab
+                if precedence:
+                    lo, hi, can_rev = _block_window(order, pos, i, L, group, is_outline)
+                    ok = (gaps >= lo) & (gaps <= hi)
+                    fwd = np.where(ok, fwd, np.inf)
+                    rev = np.where(ok & can_rev, rev, np.inf)
+                kf, kr = int(np.argmin(fwd)), int(np.argmin(rev))
+                reverse = bool(rev[kr] < fwd[kf])
+                best, a = (rev[kr], int(gaps[kr])) if reverse else (fwd[kf], int(gaps[kf]))
+                if best - gain >= -1e-9:
+                    active[L, order[i]] = False
+                    i += 1
+                    continue
+                touched = [order[max(i - 1, 0)], order[min(i + L, n - 1)], order[i], order[i + L - 1],
+                           order[max(a, 0)], order[min(a + 1, n - 1)]]
+                blk = slice(i, i + L)
+                bo, be, bE, bX = order[blk], entry[blk].copy(), E[blk], X[blk]
+                if reverse:
+                    bo, be, bE, bX = bo[::-1], be[::-1].copy(), bX[::-1], bE[::-1]
+                    flip = ~geo.closed[bo]
+                    be[flip] = 1 - be[flip]
+                rest = np.concatenate([np.arange(0, i), np.arange(i + L, n)])
+                q = a + 1 if a < i else a + 1 - L          # where the block goes in `rest`
+                head, tail = rest[:q], rest[q:]
+                order = np.concatenate([order[head], bo, order[tail]])
+                entry = np.concatenate([entry[head], be, entry[tail]])
+                E = np.concatenate([E[head], bE, E[tail]])
+                X = np.concatenate([X[head], bX, X[tail]])
+                pos[order] = np.arange(n)
+                for v in touched:                  # and the blocks that start just before
+                    p = pos[v]
+                    active[:, order[max(p - max_block, 0):p + 1]] = True
+                improved = True
     return order, entry
 
 
-def _insert_window(order, i, L, group, is_outline, m):
-    """Gaps q (in the sequence without block [i, i+L)) where the block may go, and whether it
-    may go reversed, under the rule: a part's inner features before its outline."""
+def _block_window(order, pos, i, L, group, is_outline):
+    """(lo, hi, can_reverse): the gaps a (between positions a and a + 1) where the block of
+    positions [i, i + L) may go without an inner feature coming after its outline."""
+    blk = order[i:i + L]
+    blk_g, blk_o = group[blk], is_outline[blk]
+    lo, hi = -1, len(order) - 1
+    can_rev = True
+    if not (blk_g >= 0).any():
+        return lo, hi, can_rev
     g = group[order]
     o = is_outline[order]
-    blk_g, blk_o = g[i:i + L], o[i:i + L]
-    pos_r = np.concatenate([np.arange(0, i), np.full(L, -1), np.arange(i, m)])
-    qlo, qhi = 0, m
-    can_rev = True
     for gg in set(blk_g[blk_g >= 0].tolist()):
         feats_in = bool(np.any((blk_g == gg) & ~blk_o))
         outline_in = bool(np.any((blk_g == gg) & blk_o))
@@ -593,37 +757,40 @@ def _insert_window(order, i, L, group, is_outline, m):
         where = np.flatnonzero(g == gg)
         outside = where[(where < i) | (where >= i + L)]
         if feats_in and not outline_in:
-            op = [k for k in outside if o[k]]
-            if op:
-                qhi = min(qhi, int(pos_r[op[0]]))
+            op = outside[o[outside]]
+            if len(op):
+                hi = min(hi, int(op[0]) - 1)        # stay before the outline
         if outline_in:
-            fp = [k for k in outside if not o[k]]
-            if fp:
-                qlo = max(qlo, int(pos_r[max(fp)]) + 1)
-    return qlo, qhi, can_rev
+            fp = outside[~o[outside]]
+            if len(fp):
+                lo = max(lo, int(fp.max()))         # stay after the last feature
+    return lo, hi, can_rev
 
 
-def _reenter(paths, order, entry, start):
+def _reenter(geo: _Geometry, order, entry, start: complex):
     """Re-choose each closed path's entry vertex (and each open path's direction) for the
-    neighbours it has now: minimise |prev exit - entry| + |exit - next entry|."""
+    neighbours it has now, minimising |prev exit - entry| + |exit - next entry|: all even
+    positions at once (their neighbours are odd and stay put), then all odd ones; twice."""
+    n = len(order)
     entry = entry.copy()
+    closed = geo.closed[order]
     for _sweep in range(2):
-        E, X = _endpoints(paths, order, entry)
-        for k, i in enumerate(order):
-            p = paths[i]
-            prev = start if k == 0 else X[k - 1]
-            nxt = E[k + 1] if k + 1 < len(order) else None
-            if p.closed:
-                d = np.linalg.norm(p.points - prev, axis=1)
-                if nxt is not None:
-                    d = d + np.linalg.norm(p.points - nxt, axis=1)
-                e = int(np.argmin(d))
-                entry[k] = e
-                E[k] = X[k] = p.points[e]
-            else:
-                a, b = p.points[0], p.points[-1]
-                fwd = np.linalg.norm(prev - a) + (np.linalg.norm(b - nxt) if nxt is not None else 0.0)
-                rev = np.linalg.norm(prev - b) + (np.linalg.norm(a - nxt) if nxt is not None else 0.0)
-                entry[k] = 1 if rev < fwd - 1e-12 else 0
-                E[k], X[k] = (b, a) if entry[k] else (a, b)
+        for parity in (0, 1):
+            E, X = geo.ends(order, entry)
+            ks = np.arange(parity, n, 2)
+            prev = np.where(ks == 0, start, X[np.maximum(ks - 1, 0)])
+            has_next = ks + 1 < n
+            nxt = E[np.minimum(ks + 1, n - 1)]
+            ko = ks[~closed[ks]]
+            if len(ko):
+                pv, nx, hn = prev[~closed[ks]], nxt[~closed[ks]], has_next[~closed[ks]]
+                a, b = geo.p0[order[ko]], geo.p1[order[ko]]
+                fwd = np.abs(pv - a) + np.where(hn, np.abs(b - nx), 0.0)
+                rev = np.abs(pv - b) + np.where(hn, np.abs(a - nx), 0.0)
+                entry[ko] = (rev < fwd - 1e-12).astype(entry.dtype)
+            for k, pv, nx, hn in zip(ks[closed[ks]], prev[closed[ks]], nxt[closed[ks]], has_next[closed[ks]]):
+                i = order[k]
+                v = geo.vertices[geo.offset[i]:geo.offset[i] + geo.count[i]]
+                d = np.abs(v - pv) + (np.abs(v - nx) if hn else 0.0)
+                entry[k] = int(np.argmin(d))
     return entry

@@ -32,7 +32,7 @@ def test_surface_only_config_runs_and_writes_report(tmp_path):
         assert any(line.startswith(stage) for line in result.stderr.splitlines())  # one line each
     assert report["patches"]["count"] == sum(report["patches"]["by_sides"].values()) > 0
     assert report["nesting"]["sheets"] >= 1 and report["toolpath"]["cut_length_mm"] > 0
-    for name in ("net.json", "net.png", "patches.json", "errors.png", "strips_max.png", "strips_min.png",
+    for name in ("report.html", "net.json", "net.png", "patches.json", "errors.png", "strips_max.png", "strips_min.png",
                  "assembly.svg", "assembled.ply", "sheets/sheet_01.svg", "sheets/sheet_01.dxf",
                  "sheets/sheet_01.hpgl"):
         assert (out / name).stat().st_size > 0, name

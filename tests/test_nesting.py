@@ -210,3 +210,29 @@ def test_property_no_overlap_after_nesting(sizes, seed):
     sheets = nest(parts, sheet_size=(200, 150), margin_mm=4, gap_mm=1.5,
                   allowed_rotations_deg=GRAIN_FREE, time_budget_s=1, seed=seed, strict=True)
     assert_layout(sheets, 1.5, parts)
+
+
+def test_drop_in_puts_a_part_into_free_room_with_the_gap():
+    """The cheap repair of the sheet-count search: a part placed into the free room of a sheet
+    without moving what is there, keeping the gap from it and from the edges."""
+    import time
+
+    from pipeline.nesting import _drop_in, _item, _Layout, _Packing, _Solver
+    from pipeline.toolpath import rotate_translate
+    gap, width, height = 2.0, 200.0, 100.0
+    big = synthetic_rectangle("B", 120, 90)
+    small = synthetic_strip("S", quads=4, length=60, width=12, curvature=1 / 80)
+    solver = _Solver(strip_height=height + 2 * gap, gap=gap, seed=0, deadline=time.perf_counter() + 5,
+                     max_evaluations=None, workers=1)
+    pk = _Packing(limit=width + gap, sheet_area=width * height, solver=solver)
+    a, b = _item("0", big, None), _item("1", small, None, 0.25)
+    layout = _Layout([a], {"0": (0.0, gap + 60.0, gap + 45.0)}, width + 2 * gap)
+    out = _drop_in(layout, b, pk)
+    assert out is not None and [it.key for it in out.items] == ["0", "1"]
+    polys = [shapely.Polygon(rotate_translate(np.asarray(it.shape), *out.poses[it.key])) for it in out.items]
+    assert polys[0].distance(polys[1]) >= gap - 1e-9
+    assert shapely.box(gap, gap, width + gap, height + gap).contains(polys[1])
+    # no room: a sheet the big part fills
+    full = _Layout([a], {"0": (0.0, gap + 60.0, gap + 45.0)}, 120 + 2 * gap)
+    pk_small = _Packing(limit=120 + gap, sheet_area=120 * height, solver=solver)
+    assert _drop_in(full, b, pk_small) is None

@@ -179,3 +179,27 @@ def test_marks_and_split_candidates_move_with_the_part():
     moved = part.transformed(90.0, 100.0, 0.0)
     for key in ("marks", "split_candidates"):
         np.testing.assert_allclose(moved.meta[key][0], [[100, 5], [98, 5]], atol=1e-12)
+
+
+def test_label_strokes_stay_inside_their_part():
+    """A label too big for its part (a strip's pointed tip) is clipped, never drawn across the
+    cut onto a neighbour: what is left lies inside the outline, outside the hole."""
+    import shapely
+    from machines.font import label_strokes
+    tip = np.array([[0, 0], [12, 1.5], [0, 3]], dtype=float)
+    part = Part("T", tip, labels=(Label("X9.11", 6.0, 1.5, 3.0, 0.0),))
+    paths = part_paths(part, text_strokes=label_strokes)
+    labels = [p for p in paths if p.layer == "label"]
+    assert labels and len(labels) < 40
+    region = shapely.Polygon(tip).buffer(-0.19)
+    for p in labels:
+        assert region.contains(shapely.LineString(p.points))
+    holed = Part("H", _square(0, 0, 20), holes=(_square(8, 8, 4),), labels=(Label("OOO", 10, 10, 6, 0),))
+    inner = shapely.Polygon(_square(8, 8, 4)).buffer(0.19)
+    for p in part_paths(holed, text_strokes=label_strokes):
+        if p.layer == "label":
+            assert not inner.intersects(shapely.LineString(p.points))
+    # a label that fits is kept whole
+    roomy = Part("R", _square(0, 0, 60), labels=(Label("R1", 30, 30, 3, 0),))
+    assert len([p for p in part_paths(roomy, text_strokes=label_strokes) if p.layer == "label"]) == \
+        len(label_strokes(roomy.labels[0]))
