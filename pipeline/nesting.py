@@ -717,7 +717,7 @@ def _pack(items: list[_Item], *, width: float, height: float, gap: float,
       3. the emptiest sheet's parts moved onto the others (`_empty_one`), while that works;
       4. one sheet fewer than the best while L <= (k - 1) `_SHEET_FILL_MIN` (a layout on
          fewer sheets is then unlikely) and time is left, `_TRIES` attempts at each count
-         (slices of the strip, then parts dealt by area; more time on the second).
+         (the other grouping first on the second, and more time for its repairs).
     The search stops when it has nothing plausible left to try, often well inside the budget.
     """
     pk = _Packing(limit=width + gap, sheet_area=width * height, solver=solver)
