@@ -22,7 +22,7 @@ from typing import Callable
 
 from machines.errors import Aborted, DeviceTimeout, MachineError, Resume
 from machines.profiles import MachineProfile
-from machines.transport import LineSplitter, StopSwitch, Timeouts, Transport
+from machines.transport import LineSplitter, StopSwitch, Timeouts, Transport, command_chunks
 
 WINDOW = 2                   # chunks that may await their OS; answer
 QUERY = b"OS;"
@@ -156,15 +156,7 @@ class HpglStreamer:
 
     def chunks(self) -> list[tuple[int, int]]:
         """(first, end) item ranges of whole commands, each at most chunk_bytes long."""
-        limit, out, first, size = self.profile.transport.chunk_bytes, [], 0, 0
-        for i, (_, cmd) in enumerate(self.items):
-            if size and size + len(cmd) > limit:
-                out.append((first, i))
-                first, size = i, 0
-            size += len(cmd)
-        if first < len(self.items):
-            out.append((first, len(self.items)))
-        return out
+        return command_chunks([cmd for _, cmd in self.items], self.profile.transport.chunk_bytes)
 
     def run(self) -> HpglResult:
         t0 = time.monotonic()

@@ -110,3 +110,17 @@ class StopSwitch:
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
             self._old = None
+
+
+def command_chunks(commands: list, limit: int) -> list[tuple[int, int]]:
+    """(first, end) index ranges of whole commands, each range at most `limit` bytes long
+    (a single longer command gets a range of its own; callers split those beforehand)."""
+    out, first, size = [], 0, 0
+    for i, cmd in enumerate(commands):
+        if size and size + len(cmd) > limit:
+            out.append((first, i))
+            first, size = i, 0
+        size += len(cmd)
+    if first < len(commands):
+        out.append((first, len(commands)))
+    return out

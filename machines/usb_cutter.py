@@ -22,7 +22,7 @@ from machines.errors import Aborted, DeviceTimeout, MachineError, Resume, Stream
 from machines.hpgl_stream import resume_preamble as hpgl_resume_preamble
 from machines.hpgl_stream import split_hpgl
 from machines.profiles import MachineProfile
-from machines.transport import StopSwitch, Timeouts, Transport
+from machines.transport import StopSwitch, Timeouts, Transport, command_chunks
 
 USB_CHUNK_MAX = 1024
 READY, MOVING, NO_MEDIA = 0, 1, 2
@@ -119,15 +119,8 @@ class UsbCutterStreamer:
         self._written = self._confirmed = start
 
     def chunks(self) -> list[tuple[int, int]]:
-        out, first, size = [], 0, 0
-        for i, (_, cmd) in enumerate(self.items):
-            if size and size + len(cmd) > self.limit:
-                out.append((first, i))
-                first, size = i, 0
-            size += len(cmd)
-        if first < len(self.items):
-            out.append((first, len(self.items)))
-        return out
+        """(first, end) item ranges of whole commands, each at most `limit` bytes long."""
+        return command_chunks([cmd for _, cmd in self.items], self.limit)
 
     def run(self) -> UsbResult:
         t0 = time.monotonic()
