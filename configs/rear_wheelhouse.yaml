@@ -6,6 +6,7 @@ surface:
 fairing:
   lambda_f: 0.05
 net:
-  rows: 7
-  cols: 8
+  # 8 x 6 gives 60 patches (paper 58; 7 x 8 gave 65)
+  rows: 8
+  cols: 6
 machine: graphtec_hpgl

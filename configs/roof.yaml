@@ -6,6 +6,7 @@ surface:
 fairing:
   lambda_f: 0.04
 net:
-  rows: 10
-  cols: 10
+  # 9 x 9 gives 101 patches (paper 100; 10 x 10 gave 110)
+  rows: 9
+  cols: 9
 machine: graphtec_hpgl

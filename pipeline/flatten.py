@@ -5,7 +5,7 @@ side (n = r_u x r_v normalised), so a curve turning left on the surface turns le
 (counter-clockwise) in the plane.
 
 Method. Each edge's (u, v) samples are interpolated by a spline (degree 5 where there are
-enough samples) in the cumulative 3D chord length t. Along that smooth curve r(t) = S(u(t),
+enough samples, 3 where the sample spacing jumps) in the cumulative 3D chord length t. Along that smooth curve r(t) = S(u(t),
 v(t)) we integrate, interval by interval with Gauss-Legendre nodes,
     s' = |r'|,   theta' = kg |r'| = (r' x r'') . n / |r'|^2,   (x, y)' = |r'| (cos theta, sin theta),
 with r' = r_u u' + r_v v' and r'' = r_uu u'^2 + 2 r_uv u'v' + r_vv v'^2 + r_u u'' + r_v v''
@@ -45,7 +45,9 @@ TWO_PI = 2.0 * math.pi
 class Tolerances:
     """Numerical settings of the flattening, in one place."""
     nodes_per_interval: int = 8      # Gauss-Legendre nodes between consecutive samples
-    spline_degree: int = 5           # interpolating spline in the chord-length parameter
+    spline_degree: int = 5           # interpolating spline in the chord-length parameter ...
+    uneven_degree: int = 3           # ... and on unevenly sampled edges (see _fit_edges)
+    uneven_ratio: float = 1.5        # neighbouring sample steps differing more than this: uneven
     min_gap: float = 0.25            # samples closer than this * median spacing are dropped
     degenerate_chord: float = 1e-9   # |chord| / length below this: a closed or folded edge
     split_newton_tol: float = 1e-15  # relative arc-length tolerance of `split_edge`
@@ -126,27 +128,45 @@ def _unwrap(surface: Surface, uv: np.ndarray) -> np.ndarray:
     return uv
 
 
-def _clean(pts: np.ndarray, min_gap: float) -> np.ndarray:
+def _local_spacing(d: np.ndarray, half: int) -> np.ndarray:
+    """(m,) median of the steps d (m,) in a window of `half` steps either side of each step
+    (itself included; truncated at the ends)."""
+    m = len(d)
+    pad = np.concatenate([np.full(half, np.nan), d, np.full(half, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+    return np.nanmedian(win, axis=1)[:m]
+
+
+def _clean(pts: np.ndarray, min_gap: float, half_window: int = 5) -> np.ndarray:
     """Indices of the samples to keep: both ends, and interior samples not crowding a neighbour.
 
-    A tracer cut at a crossing leaves a tiny last step; interpolating through it would make the
-    spline wiggle, so such crowding interior samples are dropped (the ends are exact).
+    A tracer cut at a crossing leaves a tiny last step, and a step ending at a knot line may
+    leave a tiny one inside; interpolating through it would make the spline wiggle, so the
+    interior sample of a step shorter than `min_gap` times the LOCAL spacing (the median of the
+    steps around it) is dropped, one at a time, the shortest first (the ends are exact). The
+    spacing must be local: the tracer samples densely where a line turns sharply (near
+    umbilics, a few hundredths of a mm between samples), and a whole run of such samples
+    measured against the median of the edge would be dropped, the spline would cut the bend
+    and the flattened curve would turn by the wrong angle.
     """
-    d = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    c = np.concatenate([[0.0], np.cumsum(d)])
-    if c[-1] <= 0:
-        return np.array([0, len(pts) - 1])
-    positive = d[d > 0]
-    gap = min_gap * (np.median(positive) if positive.size else 0.0)
-    keep = np.ones(len(pts), bool)
-    keep[1:-1] = (d[:-1] >= gap) & (c[-1] - c[1:-1] >= gap)
-    # a run of crowding samples may leave two kept samples that coincide: drop exact repeats
-    idx = np.flatnonzero(keep)
-    ok = np.concatenate([[True], np.diff(c[idx]) > 0])
-    ok[-1] = True
-    idx = idx[ok]
-    if len(idx) >= 2 and c[idx[-1]] - c[idx[-2]] <= 0:
-        idx = np.delete(idx, -2)
+    idx = np.arange(len(pts))
+    while len(idx) > 2:
+        d = np.linalg.norm(np.diff(pts[idx], axis=0), axis=1)
+        if d.sum() <= 0:
+            return np.array([0, len(pts) - 1])
+        ratio = d / np.maximum(_local_spacing(d, half_window), 1e-300)
+        k = int(np.argmin(ratio))
+        if ratio[k] >= min_gap:
+            break
+        # step k joins kept samples k and k + 1: drop the interior one, else the one whose
+        # other step is shorter (the merged step stays closest to the local spacing)
+        if k == 0:
+            drop = 1
+        elif k == len(d) - 1:
+            drop = k
+        else:
+            drop = k if d[k - 1] <= d[k + 1] else k + 1
+        idx = np.delete(idx, drop)
     return idx
 
 
@@ -157,6 +177,25 @@ class _Fit:
     t: np.ndarray
     spline: object
     kept: np.ndarray
+
+
+def _interpolant(t: np.ndarray, uv: np.ndarray, tol: Tolerances):
+    """Interpolating spline (not-a-knot ends) of the samples uv (m, 2) at chord lengths t (m,).
+
+    Evenly sampled edges: degree `spline_degree` (spectrally accurate on smooth curves). The
+    tracer samples densely where a line turns sharply (near umbilics, a few hundredths of a mm
+    apart) and coarsely elsewhere; a quintic through such samples overshoots in the coarse
+    steps next to a dense run, and the flattened curve then turns by a wrong angle (degrees,
+    seen as Gauss-Bonnet failing on the two patches of the edge). Edges whose neighbouring
+    steps differ more than `uneven_ratio` times, or whose first or last step is that much
+    longer than the next, get degree `uneven_degree` (3) instead.
+    """
+    h = np.diff(t)
+    r = tol.uneven_ratio
+    # a short first or last step is only where the edge was cut (at a crossing, a split point)
+    uneven = len(h) > 1 and bool(h[0] > r * h[1] or h[-1] > r * h[-2] or (
+        len(h) > 3 and np.max(np.maximum(h[2:-1] / h[1:-2], h[1:-2] / h[2:-1])) > r))
+    return make_interp_spline(t, uv, k=min(tol.uneven_degree if uneven else tol.spline_degree, len(t) - 1))
 
 
 def _fit_edges(surface: Surface, edges: Sequence[Edge], tol: Tolerances) -> list[_Fit]:
@@ -176,8 +215,7 @@ def _fit_edges(surface: Surface, edges: Sequence[Edge], tol: Tolerances) -> list
         t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts_k, axis=0), axis=1))])
         if not np.all(np.diff(t) > 0):
             raise GeometryError(f"edge {e.id}: repeated samples")
-        k = min(tol.spline_degree, len(t) - 1)
-        spline = make_interp_spline(t, uv_k, k=k)
+        spline = _interpolant(t, uv_k, tol)
         fits.append(_Fit(uv=uv_k, t=t, spline=spline, kept=kept))
     return fits
 
@@ -499,8 +537,9 @@ def split_edge(surface: Surface, edge: Edge, ids: tuple[int, int], *, tol: Toler
         mu, mv = surface.inverse(chart.points(mid[:1], mid[1:]))
         ref = uv[int(np.clip(np.searchsorted(fit.t, tm), 1, len(uv) - 1))]
         mid = _unwrap(surface, np.vstack([ref, [mu[0], mv[0]]]))[1]
-    # drop samples that would crowd the new end point
-    spacing = np.median(np.diff(fit.t))
+    # drop samples that would crowd the new end point (against the spacing there, see _clean)
+    j = int(np.clip(np.searchsorted(fit.t, tm) - 1, 0, len(fit.t) - 2))
+    spacing = _local_spacing(np.diff(fit.t), 5)[j]
     left = uv[fit.t < tm - tol.min_gap * spacing]
     right = uv[fit.t > tm + tol.min_gap * spacing]
     a = Edge(id=ids[0], uv=np.vstack([left, mid]), kind=edge.kind, split_of=edge.id)

@@ -7,7 +7,7 @@ Every patch keeps the chord lengths of its flattened edges; the free shape param
 fan angles theta (eqs. 4-10 and 13-16), chosen to minimise F_ang = sum (omega_i - target_i)^2
 with omega_i = Psi_i + delta_i (eq. 3), delta_i the sum of the two delta angles at corner i.
 
-- 3 edges: the chord triangle (no freedom).
+- 3 edges: the chord triangle (no freedom but its orientation, `triangle_oriented`).
 - 4 edges (two-sided patches arrive split into 4, section 4.2): Newton on theta_0 with the
   analytic derivatives of appendix A.1, safeguarded by a bracket inside the feasible interval
   of theta_0 (where both triangles of the diagonal V1 V3 exist), all quads at once.
@@ -19,8 +19,10 @@ with omega_i = Psi_i + delta_i (eq. 3), delta_i the sum of the two delta angles 
   and beta = pi - theta - alpha in every case.
 
 Vertex labelling: the corner with the largest estimated polygon angle becomes V1 (quads) or
-V_(N-1) (N >= 5), where the fan's diagonals stay inside a polygon with one concave vertex; the
-minimiser does not depend on the labelling.
+V_(N-1) (N >= 5), where the fan's diagonals stay inside a polygon with one concave vertex,
+unless that puts a thin side into the fan's last triangle (its feasible window is then a sliver
+of the theta space); the minimiser does not depend on the labelling, so a patch whose solve
+fails is solved again in the next labelling (`_labellings`).
 """
 from __future__ import annotations
 
@@ -51,6 +53,7 @@ class Tolerances:
     hessian_floor: float = 1e-10       # smallest eigenvalue used in the modified Hessian
     armijo: float = 1e-4               # sufficient decrease of the N >= 5 line search
     roundoff: float = 1e-12            # relative slack of F in that test (round-off level)
+    thin_side: float = 0.05            # fans: a last-triangle side below this * longest side is thin
 
 
 TOL = Tolerances()
@@ -588,6 +591,24 @@ def triangle_angles(s):
     return np.arccos(np.clip(x, -1.0, 1.0)), ok
 
 
+def triangle_oriented(s, delta, target):
+    """Angles psi (P, 3) of the chord triangles (sides s (P, 3)) as the patches need them, and
+    validity (P,).
+
+    The chord triangle has no freedom but its orientation. Where an edge leaves its chord
+    steeply (a line meeting the boundary at a grazing angle, turning sharply on the way) the
+    chords can lie the other way round from the curves: the chord triangle is traversed
+    clockwise while the curved outline runs counter-clockwise. As signed interior angles that
+    triangle has -A_k, one of them plus 2 pi (they still sum to pi); of these and the
+    counter-clockwise A the angles with the smallest F_ang are used.
+    """
+    A, ok = triangle_angles(s)
+    cands = [A] + [-A + TWO_PI * np.eye(3)[j] for j in range(3)]
+    F = np.stack([((c + delta - target) ** 2).sum(-1) for c in cands], -1)    # (P, 4)
+    pick = np.argmin(F, -1)
+    return np.stack(cands, 0)[pick, np.arange(len(s))], ok
+
+
 # ---------------------------------------------------------------- polygons and outlines
 
 def polygon_from_angles(psi, s):
@@ -603,6 +624,123 @@ def polygon_from_angles(psi, s):
 def _shoelace(V):
     x, y = V[..., 0], V[..., 1]
     return 0.5 * (x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y).sum(-1)
+
+
+# ---------------------------------------------------------------- vertex labelling
+
+def _labellings(s, est, tol: Tolerances = TOL):
+    """Rotations (G, N) of the corner labels to try, best first, for G polygons with sides
+    s (G, N) and estimated angles est (G, N).
+
+    Rotation r makes corner (j + r) mod N the new V_j. First choice: the largest estimated
+    angle at V1 (quads) or V_(N-1) (fans), where the diagonals stay inside a polygon with one
+    concave vertex. For fans the two sides of the last triangle (V_(N-3) V_(N-2), V_(N-2) V_(N-1))
+    are fixed, and |V_(N-3) V_(N-1)| must lie within the difference and the sum of their
+    lengths: with a tiny one of them (a line ending on the boundary just after a crossing) that
+    window is a sliver of the theta space in which Newton cannot move, so such labellings go
+    last. The others follow by decreasing angle at that vertex (tried when a solve fails).
+    """
+    G, N = s.shape
+    want = 1 if N == 4 else N - 1
+    r = np.arange(N)
+    score = est[:, (want + r) % N]                                   # (G, N) per rotation
+    if N >= 5:
+        last = np.minimum(s[:, (N - 3 + r) % N], s[:, (N - 2 + r) % N])
+        thin = last < tol.thin_side * s.max(1, keepdims=True)
+        score = np.where(thin, score - 4.0 * TWO_PI, score)
+    return np.argsort(-score, axis=1, kind="stable")
+
+
+def _solve_rolled(solver, roll, mirror, s, dlt, tgt, *, max_iterations, tolerance, tol):
+    """One solve of G polygons, corner (j + roll) mod N taken as V_j; psi (G, N) back in the
+    patches' corner order, iterations, convergence, reasons and F_ang (G,).
+
+    mirror: solve for the mirror image of the chord polygon (`_solve_labelled`): the solver
+    sees the angles A = -Psi (mod 2 pi) of a counter-clockwise polygon (deltas and targets
+    negated), and Psi = -A + 2 pi n_k comes back, n_k the whole turns that bring each corner
+    closest to its target.
+    """
+    G, N = s.shape
+    est = tgt - dlt
+    if mirror:
+        dlt_s = -dlt
+        tgt_s = np.mod(-est, TWO_PI) + dlt_s
+    else:
+        dlt_s, tgt_s = dlt, tgt
+    gather = (np.arange(N)[None, :] + roll[:, None]) % N
+    rows = np.arange(G)[:, None]
+    s_r, d_r, t_r = s[rows, gather], dlt_s[rows, gather], tgt_s[rows, gather]
+    if solver == "quad":
+        _, psi_r, it, ok, rs = solve_quads(s_r[:, 0], s_r[:, 1], s_r[:, 2], s_r[:, 3], d_r, t_r,
+                                           max_iterations=max_iterations, tolerance=tolerance, tol=tol)
+    else:
+        _, psi_r, it, ok, rs = solve_fans(s_r, d_r, t_r, max_iterations=max_iterations,
+                                          tolerance=tolerance, tol=tol)
+    psi = np.empty_like(psi_r)
+    psi[rows, gather] = psi_r
+    if mirror:
+        with np.errstate(invalid="ignore"):
+            psi = -psi + TWO_PI * np.round((est + psi) / TWO_PI)
+    return psi, it, ok, rs, ((psi + dlt - tgt) ** 2).sum(-1)
+
+
+def _solve_labelled(s, dlt, tgt, *, max_iterations, tolerance, tol):
+    """Angles psi (G, N) in the patches' own corner order for G polygons with N >= 4, with
+    iterations (G,), convergence (G,) and reasons.
+
+    Quads: the formulas of 4.1 (convex triangles on the diagonal V1 V3) in the best labelling
+    (`_labellings`). They describe counter-clockwise chord polygons whose angles are all
+    positive with at most one reflex corner (at V1). An edge that leaves its chord steeply (a
+    line meeting the boundary at a grazing angle, a sharp bend near an umbilic) can make the
+    chord polygon cross itself, or run clockwise (its mirror image is then the polygon of 4.1),
+    while the curved outline is a plain counter-clockwise curve. Those quads (estimated angles
+    Psi* = target - delta out of that range) and any quad that fails are also solved as fans
+    with the signs of 4.3 (eqs. 18-21, one unknown) in every labelling, and as the mirror
+    image, by 4.1 and as fans.
+    Fans (N >= 5): F_ang may have several local minima (concave polygons, thin sides), and
+    which one Newton reaches depends on the labelling, so fans are solved in every labelling,
+    as given and mirrored.
+    Of the converged solutions the one with the smallest F_ang is kept (ties: the first found);
+    when none converges, the first attempt's result and reason stand.
+    """
+    G, N = s.shape
+    est = tgt - dlt
+    order = _labellings(s, est, tol)
+    order_m = _labellings(s, np.mod(-est, TWO_PI), tol)
+    kw = dict(max_iterations=max_iterations, tolerance=tolerance, tol=tol)
+    psi = np.full((G, N), np.nan)
+    it = np.zeros(G, int)
+    ok = np.zeros(G, bool)
+    best = np.full(G, np.inf)
+    rs: list[str | None] = [None] * G
+
+    def attempt(rows, solver, roll, mirror, first=False):
+        p_r, it_r, ok_r, rs_r, F_r = _solve_rolled(solver, roll, mirror, s[rows], dlt[rows], tgt[rows], **kw)
+        better = ok_r & (~ok[rows] | (F_r < best[rows]))
+        take = better | (first & ~ok_r)
+        psi[rows[take]] = p_r[take]
+        it[rows[take]] = it_r[take]          # the iterations of the solution kept
+        best[rows[better]] = F_r[better]
+        for j in np.flatnonzero(take):
+            rs[rows[j]] = rs_r[j]
+        ok[rows] |= ok_r
+
+    everyone = np.arange(G)
+    if N == 4:
+        attempt(everyone, "quad", order[:, 0], False, first=True)
+        e0 = est[everyone[:, None], (np.arange(4)[None, :] + order[:, :1]) % 4]   # as labelled
+        outside = (e0 <= 0).any(1) | (e0[:, [0, 2, 3]] >= PI).any(1)
+        rows = np.flatnonzero(outside | ~ok)
+        if len(rows):
+            attempt(rows, "quad", order_m[rows, 0], True)
+            for r in range(N):
+                attempt(rows, "fan", order[rows, r], False)
+                attempt(rows, "fan", order_m[rows, r], True)
+    else:
+        for r in range(N):
+            attempt(everyone, "fan", order[:, r], False, first=(r == 0))
+            attempt(everyone, "fan", order_m[:, r], True)
+    return psi, it, ok, rs
 
 
 # ---------------------------------------------------------------- the stage
@@ -651,24 +789,12 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
                 reasons[k] = "two-sided patch: split its curves with flatten.split_edge first"
             continue
         if N == 3:
-            psi, ok = triangle_angles(s)
+            psi, ok = triangle_oriented(s, dlt, tgt)
             it = np.zeros(len(members), int)
             rs = [None if o else "chord lengths violate the triangle inequality" for o in ok]
         else:
-            # relabel: the largest estimated polygon angle at V1 (quads) / V_(N-1) (fans)
-            want = 1 if N == 4 else N - 1
-            roll = (np.argmax(tgt - dlt, 1) - want) % N
-            gather = (np.arange(N)[None, :] + roll[:, None]) % N
-            rows = np.arange(len(members))[:, None]
-            s_r, d_r, t_r = s[rows, gather], dlt[rows, gather], tgt[rows, gather]
-            if N == 4:
-                _, psi_r, it, ok, rs = solve_quads(s_r[:, 0], s_r[:, 1], s_r[:, 2], s_r[:, 3], d_r, t_r,
-                                                   max_iterations=max_iterations, tolerance=tolerance, tol=tol)
-            else:
-                _, psi_r, it, ok, rs = solve_fans(s_r, d_r, t_r, max_iterations=max_iterations,
-                                                  tolerance=tolerance, tol=tol)
-            psi = np.empty_like(psi_r)
-            psi[rows, gather] = psi_r
+            psi, it, ok, rs = _solve_labelled(s, dlt, tgt, max_iterations=max_iterations,
+                                              tolerance=tolerance, tol=tol)
         V, gap = polygon_from_angles(psi, s)
         ok = np.array([r is None for r in rs]) & (gap <= tol.closure * s.sum(1))
         iters[members] = it
