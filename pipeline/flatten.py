@@ -5,8 +5,9 @@ side (n = r_u x r_v normalised), so a curve turning left on the surface turns le
 (counter-clockwise) in the plane.
 
 Method. Each edge's (u, v) samples are interpolated by a spline (degree 5 where there are
-enough samples, 3 where the sample spacing jumps) in the cumulative 3D chord length t. Along that smooth curve r(t) = S(u(t),
-v(t)) we integrate, interval by interval with Gauss-Legendre nodes,
+enough samples, 3 where the sample spacing jumps, `_interpolant`) in the cumulative 3D chord
+length t. Along that smooth curve r(t) = S(u(t), v(t)) we integrate, interval by interval with
+Gauss-Legendre nodes,
     s' = |r'|,   theta' = kg |r'| = (r' x r'') . n / |r'|^2,   (x, y)' = |r'| (cos theta, sin theta),
 with r' = r_u u' + r_v v' and r'' = r_uu u'^2 + 2 r_uv u'v' + r_vv v'^2 + r_u u'' + r_v v''
 (DESIGN.md). The planar curve has speed |r'| exactly, so its length IS the 3D length of the
@@ -46,9 +47,9 @@ class Tolerances:
     """Numerical settings of the flattening, in one place."""
     nodes_per_interval: int = 8      # Gauss-Legendre nodes between consecutive samples
     spline_degree: int = 5           # interpolating spline in the chord-length parameter ...
-    uneven_degree: int = 3           # ... and on unevenly sampled edges (see _fit_edges)
+    uneven_degree: int = 3           # ... and on unevenly sampled edges (see _interpolant)
     uneven_ratio: float = 1.5        # neighbouring sample steps differing more than this: uneven
-    min_gap: float = 0.25            # samples closer than this * median spacing are dropped
+    min_gap: float = 0.25            # samples closer than this * local spacing are dropped (_clean)
     degenerate_chord: float = 1e-9   # |chord| / length below this: a closed or folded edge
     split_newton_tol: float = 1e-15  # relative arc-length tolerance of `split_edge`
     chart_quality: float = 0.5       # atlas surfaces: change chart where chart_quality is below

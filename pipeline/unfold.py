@@ -21,8 +21,17 @@ with omega_i = Psi_i + delta_i (eq. 3), delta_i the sum of the two delta angles 
 Vertex labelling: the corner with the largest estimated polygon angle becomes V1 (quads) or
 V_(N-1) (N >= 5), where the fan's diagonals stay inside a polygon with one concave vertex,
 unless that puts a thin side into the fan's last triangle (its feasible window is then a sliver
-of the theta space); the minimiser does not depend on the labelling, so a patch whose solve
-fails is solved again in the next labelling (`_labellings`).
+of the theta space), see `_labellings`.
+
+Chord polygons that cross themselves or run clockwise. An edge that leaves its chord steeply
+(a line of curvature meeting the boundary at a grazing angle, or bending sharply next to a
+crossing near an umbilic) can put its chord on the far side of a neighbouring one, while the
+curved outline is an ordinary counter-clockwise curve; the estimated angles Psi* = target -
+delta are then negative or reflex in pairs. The minimiser does not depend on the labelling but
+which local minimum Newton reaches does, so such quads and every fan are also solved in the
+other labellings, as signed fans, and as the mirror image of the chord polygon (the 4.1 and 4.3
+formulas on -Psi); the converged solution with the smallest F_ang whose outline runs
+counter-clockwise is kept (`_solve_labelled`). Triangles choose their orientation the same way.
 """
 from __future__ import annotations
 
@@ -54,6 +63,9 @@ class Tolerances:
     armijo: float = 1e-4               # sufficient decrease of the N >= 5 line search
     roundoff: float = 1e-12            # relative slack of F in that test (round-off level)
     thin_side: float = 0.05            # fans: a last-triangle side below this * longest side is thin
+    optimal_slack: float = 0.5         # F_ang within (1 + this) * excess^2 / N is optimal ...
+    optimal_floor: float = 1e-9        # ... or within this (rad) per corner of it
+    same_minimum: float = 1e-6         # two solves whose F_ang agree this closely found one minimum
 
 
 TOL = Tolerances()
@@ -591,22 +603,27 @@ def triangle_angles(s):
     return np.arccos(np.clip(x, -1.0, 1.0)), ok
 
 
-def triangle_oriented(s, delta, target):
+def triangle_oriented(s, delta, target, seg=None):
     """Angles psi (P, 3) of the chord triangles (sides s (P, 3)) as the patches need them, and
-    validity (P,).
+    validity (P,); delta, target (P, 3) per corner, seg (P, 3) the signed areas between the
+    edges and their chords (positive outward), if known.
 
     The chord triangle has no freedom but its orientation. Where an edge leaves its chord
     steeply (a line meeting the boundary at a grazing angle, turning sharply on the way) the
     chords can lie the other way round from the curves: the chord triangle is traversed
     clockwise while the curved outline runs counter-clockwise. As signed interior angles that
     triangle has -A_k, one of them plus 2 pi (they still sum to pi); of these and the
-    counter-clockwise A the angles with the smallest F_ang are used.
+    counter-clockwise A the angles with the smallest F_ang are used, among those whose curved
+    outline encloses a positive area (if any does).
     """
     A, ok = triangle_angles(s)
-    cands = [A] + [-A + TWO_PI * np.eye(3)[j] for j in range(3)]
-    F = np.stack([((c + delta - target) ** 2).sum(-1) for c in cands], -1)    # (P, 4)
-    pick = np.argmin(F, -1)
-    return np.stack(cands, 0)[pick, np.arange(len(s))], ok
+    cands = np.stack([A] + [-A + TWO_PI * np.eye(3)[j] for j in range(3)], 0)    # (4, P, 3)
+    F = ((cands + delta - target) ** 2).sum(-1)                                  # (4, P)
+    if seg is not None:
+        area = np.stack([_shoelace(polygon_from_angles(c, s)[0]) for c in cands], 0) + seg.sum(-1)
+        F = np.where((area > 0) | ~(area > 0).any(0), F, np.inf)
+    pick = np.argmin(F, 0)
+    return cands[pick, np.arange(len(s))], ok
 
 
 # ---------------------------------------------------------------- polygons and outlines
@@ -638,7 +655,7 @@ def _labellings(s, est, tol: Tolerances = TOL):
     are fixed, and |V_(N-3) V_(N-1)| must lie within the difference and the sum of their
     lengths: with a tiny one of them (a line ending on the boundary just after a crossing) that
     window is a sliver of the theta space in which Newton cannot move, so such labellings go
-    last. The others follow by decreasing angle at that vertex (tried when a solve fails).
+    last. The others follow by decreasing angle at that vertex.
     """
     G, N = s.shape
     want = 1 if N == 4 else N - 1
@@ -684,7 +701,7 @@ def _solve_rolled(solver, roll, mirror, s, dlt, tgt, *, max_iterations, toleranc
     return psi, it, ok, rs, ((psi + dlt - tgt) ** 2).sum(-1)
 
 
-def _solve_labelled(s, dlt, tgt, *, max_iterations, tolerance, tol):
+def _solve_labelled(s, dlt, tgt, seg, *, max_iterations, tolerance, tol):
     """Angles psi (G, N) in the patches' own corner order for G polygons with N >= 4, with
     iterations (G,), convergence (G,) and reasons.
 
@@ -694,14 +711,19 @@ def _solve_labelled(s, dlt, tgt, *, max_iterations, tolerance, tol):
     line meeting the boundary at a grazing angle, a sharp bend near an umbilic) can make the
     chord polygon cross itself, or run clockwise (its mirror image is then the polygon of 4.1),
     while the curved outline is a plain counter-clockwise curve. Those quads (estimated angles
-    Psi* = target - delta out of that range) and any quad that fails are also solved as fans
-    with the signs of 4.3 (eqs. 18-21, one unknown) in every labelling, and as the mirror
-    image, by 4.1 and as fans.
+    Psi* = target - delta out of that range) and any quad that fails are also solved as the
+    mirror image by 4.1, and as fans with the signs of 4.3 (eqs. 18-21, one unknown) in the
+    other labellings, as given and mirrored.
     Fans (N >= 5): F_ang may have several local minima (concave polygons, thin sides), and
-    which one Newton reaches depends on the labelling, so fans are solved in every labelling,
-    as given and mirrored.
-    Of the converged solutions the one with the smallest F_ang is kept (ties: the first found);
-    when none converges, the first attempt's result and reason stand.
+    which one Newton reaches depends on the labelling, so fans go through the labellings, as
+    given and mirrored, too.
+    A polygon is settled, and tried no further, by a solution within (1 + optimal_slack) of the
+    lower bound excess^2 / N of F_ang (Gauss-Bonnet: the errors of every closed polygon of the
+    patch add up to the same excess), or once two solves have reached the same minimum. A
+    solution counts only if its curved outline (chord polygon plus the signed segments seg
+    (G, N) between edges and chords) encloses a positive area, i.e. runs counter-clockwise like
+    the patch; of those the one with the smallest F_ang is kept (ties: the first found). When
+    none converges, the first attempt's result and reason stand.
     """
     G, N = s.shape
     est = tgt - dlt
@@ -713,10 +735,19 @@ def _solve_labelled(s, dlt, tgt, *, max_iterations, tolerance, tol):
     ok = np.zeros(G, bool)
     best = np.full(G, np.inf)
     rs: list[str | None] = [None] * G
+    hits = np.zeros(G, int)      # converged solves that reached the best F_ang so far
 
     def attempt(rows, solver, roll, mirror, first=False):
         p_r, it_r, ok_r, rs_r, F_r = _solve_rolled(solver, roll, mirror, s[rows], dlt[rows], tgt[rows], **kw)
-        better = ok_r & (~ok[rows] | (F_r < best[rows]))
+        with np.errstate(invalid="ignore"):
+            inside_out = ~(_shoelace(polygon_from_angles(p_r, s[rows])[0]) + seg[rows].sum(1) > 0)
+        rs_r = [r if (r or not bad) else "the unfolded outline runs clockwise (inside out)"
+                for r, bad in zip(rs_r, inside_out)]
+        ok_r = ok_r & ~inside_out
+        same = ok_r & ok[rows] & (np.abs(F_r - best[rows]) <= tol.same_minimum * best[rows] + 1e-24)
+        hits[rows[same]] += 1
+        better = ok_r & (~ok[rows] | (F_r < best[rows])) & ~same
+        hits[rows[better]] = 1
         take = better | (first & ~ok_r)
         psi[rows[take]] = p_r[take]
         it[rows[take]] = it_r[take]          # the iterations of the solution kept
@@ -725,21 +756,24 @@ def _solve_labelled(s, dlt, tgt, *, max_iterations, tolerance, tol):
             rs[rows[j]] = rs_r[j]
         ok[rows] |= ok_r
 
+    # settled: close to the lower bound of F_ang, or the same minimum found twice (docstring)
+    excess = est.sum(1) - (N - 2) * PI
+    floor = excess * excess / N * (1.0 + tol.optimal_slack) + N * tol.optimal_floor ** 2
     everyone = np.arange(G)
     if N == 4:
         attempt(everyone, "quad", order[:, 0], False, first=True)
         e0 = est[everyone[:, None], (np.arange(4)[None, :] + order[:, :1]) % 4]   # as labelled
         outside = (e0 <= 0).any(1) | (e0[:, [0, 2, 3]] >= PI).any(1)
         rows = np.flatnonzero(outside | ~ok)
-        if len(rows):
-            attempt(rows, "quad", order_m[rows, 0], True)
-            for r in range(N):
-                attempt(rows, "fan", order[rows, r], False)
-                attempt(rows, "fan", order_m[rows, r], True)
     else:
-        for r in range(N):
-            attempt(everyone, "fan", order[:, r], False, first=(r == 0))
-            attempt(everyone, "fan", order_m[:, r], True)
+        rows = everyone
+    fans = [item for r in range(N) for item in (("fan", order[:, r], False), ("fan", order_m[:, r], True))]
+    plan = ([("quad", order_m[:, 0], True)] if N == 4 else []) + fans
+    for k, (solver, roll, mirror) in enumerate(plan):
+        rows = rows[~(ok[rows] & ((best[rows] <= floor[rows]) | (hits[rows] >= 2)))]
+        if not len(rows):
+            break
+        attempt(rows, solver, roll[rows], mirror, first=(N > 4 and k == 0))
     return psi, it, ok, rs
 
 
@@ -773,6 +807,8 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     prev = np.arange(len(occ_edge)) - 1
     prev[occ_start[:-1]] = occ_start[1:] - 1
     corner_delta = dl[:, 0] + dl[prev, 1]
+    # signed areas between each edge and its chord (positive outward for a forward edge, eq. 3)
+    seg = np.where(occ_rev, -flat.segment_area[occ_edge], flat.segment_area[occ_edge])
 
     t_solve = time.perf_counter()
     psi_occ = np.full(len(occ_edge), np.nan)
@@ -789,11 +825,11 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
                 reasons[k] = "two-sided patch: split its curves with flatten.split_edge first"
             continue
         if N == 3:
-            psi, ok = triangle_oriented(s, dlt, tgt)
+            psi, ok = triangle_oriented(s, dlt, tgt, seg[cols])
             it = np.zeros(len(members), int)
             rs = [None if o else "chord lengths violate the triangle inequality" for o in ok]
         else:
-            psi, it, ok, rs = _solve_labelled(s, dlt, tgt, max_iterations=max_iterations,
+            psi, it, ok, rs = _solve_labelled(s, dlt, tgt, seg[cols], max_iterations=max_iterations,
                                               tolerance=tolerance, tol=tol)
         V, gap = polygon_from_angles(psi, s)
         ok = np.array([r is None for r in rs]) & (gap <= tol.closure * s.sum(1))
@@ -826,8 +862,7 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     shift = np.where(occ_rev, chord_c, 0.0)                  # reversed: start at the origin
     placed_c = (pts_c - shift[owner]) * turn[owner] + corner_c[owner]
     placed = np.stack([placed_c.real, placed_c.imag], -1)
-    # areas: polygon + signed segments (positive outward for a forward edge, eq. 3 convention)
-    seg = np.where(occ_rev, -flat.segment_area[occ_edge], flat.segment_area[occ_edge])
+    # areas: polygon + signed segments
     x, y = corners_occ[:, 0], corners_occ[:, 1]
     tri = 0.5 * (x * y[nxt] - x[nxt] * y)
     area2d = np.add.reduceat(tri + seg, occ_start[:-1])

@@ -568,3 +568,134 @@ def test_unsplit_two_sided_patch_is_reported():
     p = Patch(9, ((e1, False), (e2, False)), [0.8, 0.8], 10.0)
     quads = unfold([p], flatten_edges(PLANE, [e1, e2]), on_failure="report")
     assert quads.failures and quads.failures[0][0] == 9 and "split_edge" in quads.failures[0][1]
+
+
+# ---------------------------------------------------------------- regressions: the front wheelhouse
+# Its top band holds three umbilics close to the boundary: lines of curvature cross there with
+# bends of a few mm radius, next to crossings (line 3 of configs/front_wheelhouse.yaml turns by
+# 90 deg twice within 2 mm of its crossings with line 11), and meet the boundary at grazing
+# angles. Patches 16, 27 and 28 there had E_Ang up to 43 deg, E_Area 29 % or failed.
+
+def _traced_line(start, heading_deg, length, bends, width):
+    """A planar line, straight but for smooth bends [(s, angle_deg)] (curvature a sech^2 bump of
+    half-width `width` mm), sampled as the tracer samples a line of curvature: steps of at most
+    1 mm turning by at most 0.035 rad, so densely in the bends. Returns the samples (m, 2), the
+    dense curve (K, 2) and the heading along it (K,) in radians."""
+    s = np.linspace(0.0, length, 400001)
+    th = math.radians(heading_deg) + sum(
+        math.radians(a) / 2 * (np.tanh((s - sk) / width) - math.tanh(-sk / width)) for sk, a in bends)
+    mid = 0.5 * (np.c_[np.cos(th[:-1]), np.sin(th[:-1])] + np.c_[np.cos(th[1:]), np.sin(th[1:])])
+    xy = np.asarray(start, float) + np.vstack([[0.0, 0.0], np.cumsum(np.diff(s)[:, None] * mid, 0)])
+    idx = [0]
+    while idx[-1] < len(s) - 1:
+        i = idx[-1]
+        far = int(np.searchsorted(s, s[i] + 1.0, side="right")) - 1
+        over = np.flatnonzero(np.abs(th[i:far + 1] - th[i]) > 0.035)
+        idx.append(max(i + 1, i + (int(over[0]) - 1 if len(over) else far - i)))
+    return xy[idx], xy, th
+
+
+def _plane_patch(curves, dense, kinds):
+    """Patch on PLANE from sampled curves, targets from the tangents and area from the dense
+    curves (the plane figure itself, independent of the code under test)."""
+    N = len(curves)
+    targets = []
+    for k in range(N):
+        a, b = dense[k][1] - dense[k][0], dense[k - 1][-2] - dense[k - 1][-1]
+        targets.append(np.mod(math.atan2(a[0] * b[1] - a[1] * b[0], a @ b), 2 * math.pi))
+    ring = np.vstack([c[:-1] for c in dense])
+    edges = tuple((Edge(k, c, kinds[k]), False) for k, c in enumerate(curves))
+    return Patch(0, edges, targets, _shoelace(ring)), ring
+
+
+def test_bends_next_to_the_ends_keep_their_samples_and_their_turning():
+    """Root cause: the flattening dropped every sample closer to its neighbour than a quarter of
+    the edge's MEDIAN spacing, i.e. the whole densely sampled bend (86 samples here), and the
+    spline through what was left (a quintic, which also overshoots next to a dense run) turned
+    by up to tens of degrees too much or too little: Gauss-Bonnet failed by 8.7 deg on the two
+    patches of line 3's cap."""
+    e, dense, th = _traced_line((0, 0), 90, 200.0, [(5.0, -90), (195.0, -90)], width=0.5)
+    flat = flatten_edges(PLANE, [Edge(0, e, "max")])
+    assert len(e) > 250 and len(flat.kept[0]) >= len(e) - 2
+    assert math.degrees(flat.turning[0]) == pytest.approx(math.degrees(th[-1] - th[0]), abs=0.1)
+    chord = dense[-1] - dense[0]
+    gamma = math.atan2(chord[1], chord[0])
+    assert np.degrees(flat.phi[0]) == pytest.approx(np.degrees([th[0] - gamma, th[-1] - gamma]), abs=0.1)
+    assert flat.length[0] == pytest.approx(200.0, rel=1e-6)
+
+
+def test_band_between_two_caps_whose_chords_run_the_other_way():
+    """Patches 16 and 27: a thin band between two nested caps (each turning by 180 deg within
+    a few mm of its ends) and two short feet. The chord polygon of such a patch runs clockwise
+    (estimated angles 194, 194, -14, -14 deg), which the convex triangles of 4.1 cannot
+    represent; its mirror image can, and so can the signed fan. The plane figure is the answer."""
+    inner, d_in, _ = _traced_line((0, 0), 90, 200.0, [(5.0, -90), (195.0, -90)], width=0.5)
+    B = inner[-1]
+    C = B + np.array([4.0, -1.0])
+    outer, d_out, _ = _traced_line(C, 90, 213.0, [(7.5, 90), (205.5, 90)], width=0.5)
+    D = outer[-1]
+    feet = [np.linspace(B, C, 5), np.linspace(D, inner[0], 5)]
+    patch, ring = _plane_patch([inner, feet[0], outer, feet[1]], [d_in, feet[0], d_out, feet[1]],
+                               ["max", "min", "max", "min"])
+    flat = flatten_edges(PLANE, unique_edges([patch]))
+    delta = flat.deltas(np.arange(4), np.zeros(4, bool))
+    estimated = patch.corner_targets - (delta[:, 0] + np.roll(delta[:, 1], 1))
+    assert (estimated < 0).sum() == 2 and (estimated > math.pi).sum() == 2     # the case meant
+    q = unfold([patch], flat).quads[0]
+    assert q.converged
+    assert np.abs(q.angle_error_deg).max() < 0.1
+    assert q.area_2d == pytest.approx(patch.area_3d_mm2, rel=1e-4)
+    assert _congruent(np.array([inner[0], B, C, D]), q.corners) < 0.05
+
+
+@pytest.mark.parametrize("V, bulges", [
+    ([[0, 0], [100, 0], [50, -3]], [40, 0, 0]),               # a triangle
+    ([[0, 0], [100, 0], [90, -3], [10, -3]], [60, 0, 0, 0]),  # a quad
+    ([[0, 0], [100, 0], [90, -3], [10, -3]], [60, 2, -1, 2]),
+], ids=["triangle", "quad", "quad_curved"])
+def test_chord_polygon_the_other_way_round(V, bulges):
+    """A line meeting the boundary at a grazing angle and bending away (rear wheelhouse at
+    7 x 7, patch 0): the chords run clockwise although the curved outline runs counter-clockwise.
+    The chord triangle has no freedom but its orientation; quads need the mirror image."""
+    V = np.array(V, float)
+    assert _shoelace(V) < 0
+    patch, ring = _polygon_patch(PLANE, V, bulges=np.array(bulges, float))
+    q = _unfold_one(PLANE, patch).quads[0]
+    assert q.converged
+    assert np.abs(q.angle_error_deg).max() < 1e-5
+    assert q.area_2d == pytest.approx(patch.area_3d_mm2, rel=1e-6)
+    assert _congruent(ring, q.outline) < 1e-5
+
+
+def test_fan_keeps_a_thin_side_out_of_its_last_triangle():
+    """Patch 28: a line ends on the boundary 0.05 mm after crossing another, so the pentagon has
+    a 0.05 mm side next to the corner with the largest angle, and the fan from that corner puts
+    it into its last triangle, whose feasible window is then a sliver of the theta space: Newton
+    stalled (|grad| = 563). Here the pentagon's corners, the edges' end angles to their chords
+    of patch 28, on the plane, with the targets raised by a small angle excess (a curved patch):
+    the best unfolding spreads the excess evenly over the five corners."""
+    V = np.array([[0.0, 0.0], [27.815, 0.0], [60.425, 9.233], [35.894, 12.891], [-0.021, 0.046]])
+    delta = np.radians([[-24.2, -69.2], [-5.0, -1.7], [67.2, 15.9], [7.4, 7.4], [0.0, 0.0]])
+    curves, dense, tangents = [], [], []
+    for k in range(5):
+        p0, p3 = V[k], V[(k + 1) % 5]
+        gamma = math.atan2(p3[1] - p0[1], p3[0] - p0[0])
+        a, b = gamma - delta[k, 0], gamma + delta[k, 1]          # end headings (delta: outward)
+        L = np.linalg.norm(p3 - p0) / 3
+        p1, p2 = p0 + L * np.array([math.cos(a), math.sin(a)]), p3 - L * np.array([math.cos(b), math.sin(b)])
+        for m, out in ((100, curves), (20000, dense)):
+            t = np.linspace(0, 1, m)[:, None]
+            out.append((1 - t) ** 3 * p0 + 3 * t * (1 - t) ** 2 * p1 + 3 * t * t * (1 - t) * p2 + t ** 3 * p3)
+        tangents.append((p1 - p0, p3 - p2))
+    excess = math.radians(0.5)
+    targets = []
+    for k in range(5):
+        a, b = tangents[k][0], -tangents[k - 1][1]
+        targets.append(np.mod(math.atan2(a[0] * b[1] - a[1] * b[0], a @ b), 2 * math.pi) + excess / 5)
+    ring = np.vstack([c[:-1] for c in dense])
+    patch = Patch(0, tuple((Edge(k, c, "max" if k % 2 else "min"), False) for k, c in enumerate(curves)),
+                  targets, _shoelace(ring))
+    q = _unfold_one(PLANE, patch).quads[0]
+    assert q.converged, q.reason
+    assert q.angle_error_deg == pytest.approx(np.full(5, math.degrees(excess) / 5), abs=1e-4)
+    assert q.area_2d == pytest.approx(patch.area_3d_mm2, rel=1e-5)
