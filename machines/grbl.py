@@ -537,6 +537,7 @@ class GrblStreamer:
         self._bytes = 0
         self._acked_moves: list[GLine] = []
         self._done_moves = 0          # acked moves known finished (a sync ok or an Idle report)
+        self._acked_at_status = 0     # acked moves when the last status report was read
         self._stopping = False
         self._idle_since: float | None = None
         self._sent_at = 0.0
@@ -624,6 +625,7 @@ class GrblStreamer:
                 self._fault("alarm", reply.code, None)
         elif reply.kind == "status":
             status = self.link.status
+            self._acked_at_status = len(self._acked_moves)
             if status.planner_free is not None:
                 self._planner_total = max(self._planner_total, status.planner_free)
             # Idle proves the planner empty only with no line in flight: GRBL can report Idle
@@ -753,8 +755,12 @@ class GrblStreamer:
         pending = self._acked_moves[self._done_moves:]
         if (status is not None and status.planner_free is not None and self._planner_total
                 and status.stopped() and status.state != "Alarm"):
+            # GRBL goes on planning (and acking) lines during a hold: the report's planner count
+            # covers only the moves acked before it; those acked after it come after them
+            at = max(self._done_moves, min(self._acked_at_status, len(self._acked_moves)))
+            planned, later = self._acked_moves[self._done_moves:at], self._acked_moves[at:]
             left = max(0, self._planner_total - status.planner_free)   # blocks still planned
-            pending = pending[max(0, len(pending) - left):] if left else []
+            pending = (planned[max(0, len(planned) - left):] if left else []) + later
         line, position = None, None
         if pending:
             line = pending[0].number            # conservative: may redo, never skips
@@ -793,7 +799,10 @@ def _on_segment(p: tuple, g: GLine) -> str | None:
         return None     # axes the job never set (Z of a 2D laser job) do not count
     a, b, p = ([v[i] for i in axes] for v in (g.start, g.end, p))
     if math.dist(p, b) <= POSITION_TOL_MM:
-        return "end"
+        # a straight move only nearly at its end resumes from p: it may re-cut a few
+        # hundredths of a millimetre, never skip them
+        exact = math.dist(p, b) <= 1e-6
+        return "inside" if g.motion in ("G0", "G1") and not exact else "end"
     if math.dist(p, a) <= POSITION_TOL_MM:
         return "start"
     ab = [bi - ai for ai, bi in zip(a, b)]

@@ -321,3 +321,20 @@ def test_resume_preamble_restores_state_and_position():
     assert pre == ["M5", "G21 G90 G17 G54", "G0 X20.000 Y15.000", "F500", "M4 S700", "G90 G1"]
     start, pre = resume_preamble(lines, 4)
     assert "G0 X10.000 Y10.000" in pre
+
+
+def test_a_stop_near_the_end_of_a_move_resumes_on_that_move():
+    """A status position within the tolerance of a straight move's end, but not at it, resumes
+    from that position on the same move (a few hundredths re-cut), never from the next move
+    (which would skip them); exactly at the end, or on an arc, the move counts as done."""
+    from machines.grbl import POSITION_TOL_MM, GLine, Modal, _on_segment
+    nan = math.nan
+    g1 = GLine(7, "G1 X10 Y0", Modal(), (0.0, 0.0, nan), (10.0, 0.0, nan), motion="G1")
+    arc = replace(g1, text="G2 X10 Y0 I5 J0", motion="G2")
+    near = (10.0 - 0.5 * POSITION_TOL_MM, 0.0, 0.0)
+    assert _on_segment(near, g1) == "inside"
+    assert _on_segment((10.0, 0.0, 0.0), g1) == "end"
+    assert _on_segment(near, arc) == "end"
+    assert _on_segment((5.0, 0.0, 0.0), g1) == "inside"
+    assert _on_segment((0.005, 0.0, 0.0), g1) == "start"
+    assert _on_segment((5.0, 1.0, 0.0), g1) is None
