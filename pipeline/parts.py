@@ -83,7 +83,8 @@ def _stack(region, anchor: np.ndarray, angle_deg: float, texts: Sequence[str],
            style: LabelStyle) -> tuple[list[Label], bool]:
     """Lines of text centred on `anchor`, first line on top, at the largest height at which
     they fit in `region` (a prepared shapely polygon); the last lines are dropped when even
-    the smallest height does not fit. Returns (labels, whether they fit)."""
+    the smallest height does not fit. Returns (labels, whether all of them fit); no labels
+    when not even the first line fits."""
     a = np.radians(angle_deg)
     up = np.array([-np.sin(a), np.cos(a)])
     texts = list(texts)
@@ -96,23 +97,27 @@ def _stack(region, anchor: np.ndarray, angle_deg: float, texts: Sequence[str],
             if all(region.contains(_box(lb)) for lb in labels):
                 return labels, True
             h *= style.shrink
-        if len(texts) == 1:
-            # the quad's own number is never dropped: smallest height at the anchor
-            return [Label(texts[0], float(anchor[0]), float(anchor[1]), style.min_height_mm, angle_deg)], False
         texts = texts[:-1]
     return [], False
 
 
-def _best_stack(region, anchor, angle_deg: float, texts: Sequence[str], style: LabelStyle) -> list[Label]:
-    """`_stack` along the strip and across it; the one with more lines, then larger text."""
+def _best_stack(region, anchors: Sequence[np.ndarray], angle_deg: float, texts: Sequence[str],
+                style: LabelStyle) -> list[Label]:
+    """`_stack` at each anchor in turn, along the strip and across it; the one with more lines,
+    then larger text. Every label returned lies inside `region`: a quad too small for even its
+    number at the smallest height gets none (the caller warns), rather than a label the cutter
+    would run off the part."""
     best, key = [], None
-    for angle in (angle_deg, _upright(angle_deg + 90.0)):
-        labels, fits = _stack(region, anchor, angle, texts, style)
-        k = (fits, len(labels), labels[0].height_mm if labels else 0.0)
-        if key is None or k > key:
-            best, key = labels, k
-        if fits and len(labels) == len(texts) and labels[0].height_mm >= style.height_mm - 1e-9:
-            break
+    for anchor in anchors:
+        for angle in (angle_deg, _upright(angle_deg + 90.0)):
+            labels, fits = _stack(region, anchor, angle, texts, style)
+            k = (fits, len(labels), labels[0].height_mm if labels else 0.0)
+            if key is None or k > key:
+                best, key = labels, k
+            if fits and len(labels) == len(texts) and labels[0].height_mm >= style.height_mm - 1e-9:
+                return best
+        if best:
+            return best
     return best
 
 
@@ -217,9 +222,10 @@ def piece_part(piece: StripPiece, text: PieceText, *, mirrored: bool, meta: dict
             region = max(getattr(region, "geoms", [region]), key=lambda g: g.area)
         # the centroid keeps stacked lines in the middle of a long quad; polylabel where the
         # centroid falls outside (a concave quad)
+        # centroid falls outside (a concave quad), and also where nothing fits at the centroid
         centroid = region.centroid
-        anchor = np.asarray((centroid if region.contains(centroid)
-                             else polylabel(region, tolerance=0.25)).coords[0])
+        pole = np.asarray(polylabel(region, tolerance=0.25).coords[0])
+        anchors = [np.asarray(centroid.coords[0]), pole] if region.contains(centroid) else [pole]
         shapely.prepare(region)
         d = tv(q.direction)
         angle = _upright(float(np.degrees(np.arctan2(d[1], d[0]))))
@@ -228,7 +234,7 @@ def piece_part(piece: StripPiece, text: PieceText, *, mirrored: bool, meta: dict
             texts.append(text.partner[j])
         if j == 0:
             texts.append("back")
-        stack = _best_stack(region, anchor, angle, texts, style)
+        stack = _best_stack(region, anchors, angle, texts, style)
         if len(stack) < len(texts) and warnings is not None:
             warnings.append(f"{piece.id}.{q.number}: room for {len(stack)} of {len(texts)} label lines")
         labels += stack

@@ -75,8 +75,8 @@ def test_cuts_of_neighbouring_rings_are_staggered(grid, grid_strips):
     for fam in ("max", "min"):
         ends = []
         for s in grid_strips[fam].strips:
-            a, b = s.row.links[-1].a, s.row.links[-1].b      # the cut: last -> first
-            lk = s.row.links[-1]
+            lk = s.row.links[-1]                             # the cut: last -> first
+            a = lk.a
             e = patches[a].edges[lk.occ_a[0]][0]
             ends.append({tuple(np.round(CYCLIDE.points(e.uv[[0, -1], 0], e.uv[[0, -1], 1]), 6)[k]) for k in range(2)})
         for i in range(len(ends)):
@@ -306,10 +306,11 @@ def test_two_layer_partners_and_sides(two_layer):
 
 
 def test_labels_lie_inside_their_quads(two_layer):
+    from pipeline.parts import _box
     for part in two_layer.parts:
         poly = shapely.Polygon(part.outline)
         for lb in part.labels:
-            assert poly.contains(shapely.Point(lb.x, lb.y)), (part.id, lb.text)
+            assert poly.contains(_box(lb)), (part.id, lb.text)
         for seg in part.meta["split_candidates"]:
             mid = np.mean(seg, axis=0)
             assert poly.buffer(1e-6).contains(shapely.Point(*mid))
@@ -351,3 +352,21 @@ def test_quads_that_failed_on_a_layer_fall_back(grid):
     lost = build_strips(patches, bad, flat, "max")
     assert any("left out of the strips" in w for w in lost.warnings)
     assert sum(len(p.quads) for p in lost.pieces) == int(bad.converged.sum())
+
+
+def test_a_label_goes_where_it_fits_or_nowhere():
+    """A concave L-shaped quad whose centroid region is too thin for the number: the label moves
+    to the widest place (polylabel); a sliver with no room for even the smallest number gets no
+    label instead of one the cutter would run off the part."""
+    from pipeline.parts import STYLE, _best_stack, _box
+    ell = shapely.Polygon([(0, 0), (30, 0), (30, 3), (3, 3), (3, 30), (0, 30)]).union(
+        shapely.Polygon([(18, 0), (30, 0), (30, 12), (18, 12)]))
+    region = ell.buffer(-STYLE.margin_mm)
+    shapely.prepare(region)
+    centroid = np.asarray(region.centroid.coords[0])
+    pole = np.asarray(shapely.ops.polylabel(region, tolerance=0.25).coords[0])
+    labels = _best_stack(region, [centroid, pole], 0.0, ["X1.12", "back"], STYLE)
+    assert labels and all(region.contains(_box(lb)) for lb in labels)
+    sliver = shapely.Polygon([(0, 0), (40, 0), (40, 1.2), (0, 1.2)]).buffer(-0.2)
+    shapely.prepare(sliver)
+    assert _best_stack(sliver, [np.array([20.0, 0.6])], 0.0, ["X1.12"], STYLE) == []
