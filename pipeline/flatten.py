@@ -119,16 +119,6 @@ def _evaluate(surface: Surface, u: np.ndarray, v: np.ndarray, offset: float) -> 
 
 # ---------------------------------------------------------------- curve fitting
 
-def _unwrap(surface: Surface, uv: np.ndarray) -> np.ndarray:
-    """Remove jumps of a whole period between consecutive samples (periodic directions)."""
-    uv = np.array(uv, float)
-    dom = surface.domain
-    for k, (periodic, width) in enumerate(zip(surface.periodic, (dom.width, dom.height))):
-        if periodic:
-            uv[:, k] = np.unwrap(uv[:, k], period=width)
-    return uv
-
-
 def _local_spacing(d: np.ndarray, half: int) -> np.ndarray:
     """(m,) median of the steps d (m,) in a window of `half` steps either side of each step
     (itself included; truncated at the ends)."""
@@ -200,7 +190,7 @@ def _interpolant(t: np.ndarray, uv: np.ndarray, tol: Tolerances):
 
 
 def _fit_edges(surface: Surface, edges: Sequence[Edge], tol: Tolerances) -> list[_Fit]:
-    uvs = [_unwrap(surface, e.uv) for e in edges]
+    uvs = [surface.unwrap(e.uv) for e in edges]
     sizes = [len(uv) for uv in uvs]
     all_uv = np.concatenate(uvs)
     pts_all = surface.points(all_uv[:, 0], all_uv[:, 1])
@@ -533,11 +523,11 @@ def split_edge(surface: Surface, edge: Edge, ids: tuple[int, int], *, tol: Toler
         if abs(step) <= tol.split_newton_tol * fit.t[-1]:
             break
     mid = fit.spline(np.array([tm]))[0]
-    uv = _unwrap(surface, edge.uv)[fit.kept]
+    uv = surface.unwrap(edge.uv)[fit.kept]
     if chart is not surface:  # back to the caller's parameters, next to its neighbour sample
         mu, mv = surface.inverse(chart.points(mid[:1], mid[1:]))
         ref = uv[int(np.clip(np.searchsorted(fit.t, tm), 1, len(uv) - 1))]
-        mid = _unwrap(surface, np.vstack([ref, [mu[0], mv[0]]]))[1]
+        mid = surface.unwrap(np.vstack([ref, [mu[0], mv[0]]]))[1]
     # drop samples that would crowd the new end point (against the spacing there, see _clean)
     j = int(np.clip(np.searchsorted(fit.t, tm) - 1, 0, len(fit.t) - 2))
     spacing = _local_spacing(np.diff(fit.t), 5)[j]

@@ -551,15 +551,6 @@ class _GEdge:
     loop: int | None = None
 
 
-def _unwrap_own(surface: Surface, uv: np.ndarray) -> np.ndarray:
-    uv = np.array(uv, float)
-    d = surface.domain
-    for j, (per, width) in enumerate(zip(surface.periodic, (d.width, d.height))):
-        if per:
-            uv[:, j] = np.unwrap(uv[:, j], period=width)
-    return uv
-
-
 def _line_piece(surface: Surface, ln: _Line, sa: float, sb: float, va: _Vertex, vb: _Vertex,
                 margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples (uv, xyz) of a line from s = sa to sb > sa (sb may pass `total` on closed lines);
@@ -570,7 +561,7 @@ def _line_piece(surface: Surface, ln: _Line, sa: float, sb: float, va: _Vertex, 
     idx = j[(t > sa + gap) & (t < sb - gap)] % ln.n
     uv = np.vstack([va.uv, ln.uv[idx], vb.uv])
     xyz = np.vstack([va.xyz, ln.xyz[idx], vb.xyz])
-    return _unwrap_own(surface, uv), xyz
+    return surface.unwrap(uv), xyz
 
 
 def _trim(lines: list[_Line], verts: list[_Vertex]) -> None:
@@ -778,7 +769,7 @@ class _Builder:
                 d = abs(v.loop[1] - p)
                 if min(d, length - d) < self.tol.boundary_snap:
                     return vi
-        uv = _unwrap_own(self.surface, self.loops[li].point(p))[0]
+        uv = self.surface.unwrap(self.loops[li].point(p))[0]
         xyz = self.surface.points(uv[:1], uv[1:])[0]
         self.verts.append(_Vertex(kind, xyz, 0, uv.copy(), uv.copy(), {}, loop=(li, p)))
         return len(self.verts) - 1
@@ -859,13 +850,13 @@ class _Builder:
                 pa, pb = verts[a].loop[1], verts[b].loop[1]
                 if pb <= pa:
                     pb += loop.length
-                probe = _unwrap_own(surface, loop.point(np.linspace(pa, pb, 33)))
+                probe = surface.unwrap(loop.point(np.linspace(pa, pb, 33)))
                 length = float(np.linalg.norm(np.diff(surface.points(probe[:, 0], probe[:, 1]), axis=0),
                                               axis=1).sum())
                 m = int(np.clip(math.ceil(length / spacing) + 1, tol.boundary_samples_min, 4000))
-                uv = _unwrap_own(surface, loop.point(np.linspace(pa, pb, m)))
+                uv = surface.unwrap(loop.point(np.linspace(pa, pb, m)))
                 uv[0], uv[-1] = verts[a].uv, verts[b].uv
-                uv = _unwrap_own(surface, uv)
+                uv = surface.unwrap(uv)
                 gedges.append(_GEdge(a, b, "boundary", uv, surface.points(uv[:, 0], uv[:, 1]),
                                      sa=pa, sb=pb, loop=li))
         return gedges

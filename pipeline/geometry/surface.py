@@ -87,6 +87,15 @@ class Surface(ABC):
             v = d.v0 + np.mod(v - d.v0, d.height)
         return u, v
 
+    def unwrap(self, uv: np.ndarray) -> np.ndarray:
+        """A copy of the samples uv (n, 2) of a curve without the jumps of a whole period
+        between consecutive samples (periodic directions), so that it can be interpolated."""
+        uv = np.array(uv, dtype=float)
+        for k, (periodic, width) in enumerate(zip(self.periodic, (self.domain.width, self.domain.height))):
+            if periodic:
+                uv[:, k] = np.unwrap(uv[:, k], period=width)
+        return uv
+
     def contains(self, u, v, tol: float = 0.0) -> np.ndarray:
         """True where (u, v) lies in the domain (periodic directions always do)."""
         u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
