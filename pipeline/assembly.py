@@ -413,7 +413,7 @@ def write_assembly_svg(out: TextIO, polys: Sequence[np.ndarray], panels: Sequenc
             ox, oy = c * panel_px + panel_px / 2, head + r * panel_px + panel_px / 2
             if r == 0:
                 o.append(f'<text x="{c * panel_px + 10:.0f}" y="{head - 4:.0f}" font-size="12">{_esc(panel.title)}</text>')
-            o.append(f'<g stroke="#333333" stroke-width="0.35" stroke-linejoin="round">')
+            o.append('<g stroke="#333333" stroke-width="0.35" stroke-linejoin="round">')
             for i in np.argsort(depth):
                 if closed and facing[i] <= 0:
                     continue

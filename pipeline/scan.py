@@ -793,7 +793,6 @@ def global_registration(points: np.ndarray, cad: CadModel, *, seed: int = 0,
     The scan's normals are oriented consistently but their overall sign is unknown, so the
     CAD's features are tried for both normal signs. Finer scales are tried only while the
     best fitness is below `tol.global_accept_fitness`."""
-    from scipy.spatial import cKDTree
     t0 = time.perf_counter()
     voxel = cad.voxel_mm
     cloud_pts = _down_points(points, voxel)

@@ -662,7 +662,7 @@ def _piece(layout: _Layout, first: int, last: int, *, pid: str, strip_id: str, f
            tol: Tolerances, warnings: list[str]) -> StripPiece:
     """Geometry of the piece covering positions first .. last of a layout."""
     import shapely
-    row, quads, delta = layout.row, layout.quads, layout.delta
+    quads, delta = layout.quads, layout.delta
     base = layout.placed(first).inverse()
     motions = [layout.placed(p).then(base) for p in range(first, last + 1)]
     pts = np.vstack([m.points(quads[layout.patch_at(p)].outline) for m, p in zip(motions, range(first, last + 1))])

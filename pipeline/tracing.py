@@ -828,7 +828,6 @@ def _segment_polynomials(s, y, d, seg, extra) -> np.ndarray:
     Quintic through value and slope at s_i, s_i+1 and s_extra; where extra < 0 the coefficients of
     x^4, x^5 are zero and p is the cubic Hermite of the two ends.
     """
-    k = len(seg)
     h = s[seg + 1] - s[seg]
     nodes = np.stack([seg, seg + 1, np.where(extra >= 0, extra, seg)], -1)   # (k, 3)
     x = (s[nodes] - s[seg][:, None]) / h[:, None]                              # (k, 3)
@@ -1106,6 +1105,8 @@ class _Seeder:
         angles = self.family_angles()
         phases = []
         for kind, probes in ((0, self.rows), (1, self.cols)):
+            if not probes:           # rows or cols 1: no automatic lines this way (net.add may)
+                continue
             fams = [f for f in FAMILIES if angles[f][kind] >= self.rules.family_angle]
             lead, rest = [], []
             for fam in fams:

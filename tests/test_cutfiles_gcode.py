@@ -13,14 +13,7 @@ from machines.dialects import kerf_offset, machine_strokes, to_machine
 from machines.gcode import write_gcode
 from machines.profiles import load_profile
 from pipeline.toolpath import Path, Toolpath, ToolpathError
-
-SQUARE = np.array([[10, 10], [20, 10], [20, 20], [10, 20]], dtype=float)
-
-
-def tiny_toolpath(width=100.0, height=80.0) -> Toolpath:
-    return Toolpath(0, width, height, 5.0, (
-        Path("score", np.array([[12.0, 15.0], [18.0, 15.0]]), False, "A", "score"),
-        Path("cut", SQUARE, True, "A", "outline")))
+from tests.cut_jobs import SQUARE, tiny_toolpath
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,8 @@ import shapely
 from machines.dialects import machine_strokes, to_machine
 from machines.gpgl import ETX, force_level, read_gpgl, speed_level, write_gpgl
 from machines.profiles import load_profile
-from pipeline.toolpath import Path, Toolpath, ToolpathError
-
-SQUARE = np.array([[10, 10], [20, 10], [20, 20], [10, 20]], dtype=float)
-
-
-def tiny_toolpath() -> Toolpath:
-    return Toolpath(0, 100.0, 80.0, 5.0, (
-        Path("score", np.array([[12.0, 15.0], [18.0, 15.0]]), False, "A", "score"),
-        Path("cut", SQUARE, True, "A", "outline")))
+from pipeline.toolpath import ToolpathError
+from tests.cut_jobs import tiny_toolpath
 
 
 @pytest.fixture(scope="module")
