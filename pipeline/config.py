@@ -55,10 +55,39 @@ class EllipsoidConfig(_Model):
 
 
 class HyperbolicParaboloidConfig(_Model):
-    """z = x y / c over |x|, |y| <= half_width (mm)."""
+    """z = x y / c (c in mm) over one of two domains, chosen by `boundary`:
+
+    "rulings" (default): the square |x|, |y| <= half_width (mm), bounded by straight rulings;
+    "principal": |a| <= a_half, |b| <= b_half in the dimensionless principal parameters
+    a, b = asinh(x/c) +- asinh(y/c), bounded by lines of curvature (paper Fig. 21).
+    """
     kind: Literal["hyperbolic_paraboloid"]
-    c: float = Field(gt=0)
-    half_width: float = Field(gt=0)
+    c: float = Field(gt=0, allow_inf_nan=False)
+    boundary: Literal["rulings", "principal"] = "rulings"
+    half_width: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    a_half: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    b_half: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+
+    @field_validator("half_width", "a_half", "b_half")
+    @classmethod
+    def _field_of_the_boundary(cls, value: float | None, info: ValidationInfo) -> float | None:
+        boundary = info.data.get("boundary")  # absent when `boundary` itself was invalid
+        own = _HYPAR_BOUNDARY_OF[info.field_name]
+        if value is not None and boundary is not None and boundary != own:
+            raise ValueError(f"belongs to boundary: {own}, not {boundary}; remove it or set "
+                             f"boundary: {own}")
+        return value
+
+    @model_validator(mode="after")
+    def _fields_of_the_boundary(self) -> "HyperbolicParaboloidConfig":
+        for name, boundary in _HYPAR_BOUNDARY_OF.items():
+            if boundary == self.boundary and getattr(self, name) is None:
+                raise ValueError(f"{name} is required with boundary: {self.boundary}")
+        return self
+
+
+# which `boundary` of the hyperbolic paraboloid each of its domain fields belongs to
+_HYPAR_BOUNDARY_OF = {"half_width": "rulings", "a_half": "principal", "b_half": "principal"}
 
 
 class DupinCyclideConfig(_Model):

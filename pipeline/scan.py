@@ -1255,13 +1255,18 @@ def symmetries_of(surface: Surface) -> list[np.ndarray]:
     """Rigid motions S (4x4) that map the CAD surface onto itself, so S @ T is as right as T.
 
     Ellipsoid: the half turns about its axes. Hyperbolic paraboloid z = x y / c over a square:
-    the same (a half turn about x maps (x, y, z) to (x, -y, -z)). Ring Dupin cyclide: the half
-    turn about x (it is symmetric in y -> -y and z -> -z). Anything else: the identity only
+    the same (a half turn about x maps (x, y, z) to (x, -y, -z)). Bounded by lines of curvature
+    |a| <= a_half, |b| <= b_half instead: the half turn about z maps (a, b) to (-a, -b); those
+    about x and y swap a and b, so they count only when a_half = b_half. Ring Dupin cyclide: the
+    half turn about x (it is symmetric in y -> -y and z -> -z). Anything else: the identity only
     (the hood's mirror symmetry is no rigid motion).
     """
-    from .geometry.analytic import DupinCyclide, Ellipsoid, HyperbolicParaboloid
+    from .geometry.analytic import (DupinCyclide, Ellipsoid, HyperbolicParaboloid,
+                                    PrincipalHyperbolicParaboloid)
     if isinstance(surface, (Ellipsoid, HyperbolicParaboloid)):
         return half_turns("xyz")
+    if isinstance(surface, PrincipalHyperbolicParaboloid):
+        return half_turns("zxy" if surface.a_half == surface.b_half else "z")
     if isinstance(surface, DupinCyclide):
         return half_turns("x")
     return [np.eye(4)]

@@ -30,7 +30,9 @@ def build_surface(cfg: JobConfig, notes: list[str] | None = None) -> Surface:
         from .geometry.analytic import Ellipsoid
         return Ellipsoid(s.a, s.b, s.c)
     if s.kind == "hyperbolic_paraboloid":
-        from .geometry.analytic import HyperbolicParaboloid
+        from .geometry.analytic import HyperbolicParaboloid, PrincipalHyperbolicParaboloid
+        if s.boundary == "principal":
+            return PrincipalHyperbolicParaboloid(s.c, s.a_half, s.b_half)
         return HyperbolicParaboloid(s.c, s.half_width)
     if s.kind == "dupin_cyclide":
         from .geometry.analytic import DupinCyclide

@@ -1,6 +1,7 @@
 """Analytic surfaces: derivatives against central differences, points against the implicit
 equations (written out here, not taken from the classes), inverse round trips, ellipsoid area
-against the elliptic-integral closed form, parameter validation."""
+against the elliptic-integral closed form, the principal-bounded hyperbolic paraboloid against
+its closed forms (lines of curvature, K), parameter validation."""
 from __future__ import annotations
 
 import math
@@ -10,10 +11,17 @@ import pytest
 from scipy.special import ellipeinc, ellipkinc
 
 import catalogue
-from pipeline.geometry.analytic import DupinCyclide, Ellipsoid, HyperbolicParaboloid
+from pipeline.geometry import diffgeo as dg
+from pipeline.geometry.analytic import (
+    DupinCyclide,
+    Ellipsoid,
+    HyperbolicParaboloid,
+    PrincipalHyperbolicParaboloid,
+)
 
 A, B, C = 80.0, 60.0, 40.0
 CYC = dict(a=100.0, b=95.0, mu=60.0)
+HYPAR = dict(c=100.0, a_half=0.875, b_half=0.5)   # configs/hyperbolic_paraboloid.yaml
 
 # (field, difference direction, field differenced): every derivative of order 1..3 is checked
 # as the central difference of the next lower one; mixed ones both ways.
@@ -59,6 +67,17 @@ def check_derivatives(surface, u, v):
 def test_derivatives_match_central_differences(name):
     surface = catalogue.surfaces()[name]
     u, v = random_params(surface, 40, seed=1)
+    check_derivatives(surface, u, v)
+
+
+@pytest.mark.parametrize("params", [HYPAR, dict(c=35.0, a_half=2.5, b_half=1.5)])
+def test_principal_hyperbolic_paraboloid_derivatives(params):
+    # not in the catalogue (tests/catalogue.py), so checked here: inside and on the domain's edges
+    surface = PrincipalHyperbolicParaboloid(**params)
+    u, v = random_params(surface, 40, seed=12, margin=0.0)
+    d = surface.domain
+    u = np.concatenate([u, [d.u0, d.u1, d.u0, d.u1, 0.0]])
+    v = np.concatenate([v, [d.v0, d.v0, d.v1, d.v1, 0.0]])
     check_derivatives(surface, u, v)
 
 
@@ -152,6 +171,91 @@ def test_hyperbolic_paraboloid_points():
     np.testing.assert_allclose(p[:, 2], p[:, 0] * p[:, 1] / 100.0, rtol=1e-14, atol=1e-14)
 
 
+# ---------------------------------------------------------------- hyperbolic paraboloid over lines of curvature
+
+def test_principal_hyperbolic_paraboloid_points():
+    c, ah, bh = HYPAR["c"], HYPAR["a_half"], HYPAR["b_half"]
+    surface = PrincipalHyperbolicParaboloid(**HYPAR)
+    assert (surface.domain.u0, surface.domain.u1, surface.domain.v0, surface.domain.v1) == (-ah, ah, -bh, bh)
+    a, b = random_params(surface, 200, seed=13, margin=0.0)
+    p = surface.points(a, b)
+    np.testing.assert_allclose(p[:, 0], c * np.sinh((a + b) / 2), rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(p[:, 1], c * np.sinh((a - b) / 2), rtol=1e-14, atol=1e-13)
+    np.testing.assert_allclose(p[:, 2], p[:, 0] * p[:, 1] / c, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(p[:, 2], c * (np.cosh(a) - np.cosh(b)) / 2, rtol=1e-13, atol=1e-13)
+    assert np.abs(surface.implicit(p)).max() < 1e-12
+    # the origin; the corner (a, b) = (a_half, 0) lies on the diagonal x = y
+    np.testing.assert_allclose(surface.points([0.0], [0.0]), [[0, 0, 0]], atol=1e-15)
+    x = c * math.sinh(ah / 2)
+    np.testing.assert_allclose(surface.points([ah], [0.0]), [[x, x, x * x / c]], rtol=1e-14)
+
+
+def test_principal_hyperbolic_paraboloid_inverse_round_trip():
+    surface = PrincipalHyperbolicParaboloid(**HYPAR)
+    a, b = random_params(surface, 100, seed=14, margin=0.0)
+    ai, bi = surface.inverse(surface.points(a, b))
+    np.testing.assert_allclose(ai, a, atol=1e-13)
+    np.testing.assert_allclose(bi, b, atol=1e-13)
+
+
+@pytest.mark.parametrize("params", [HYPAR, dict(c=35.0, a_half=2.5, b_half=1.5)])
+def test_principal_hyperbolic_paraboloid_parameter_lines_are_lines_of_curvature(params):
+    # F = M = 0 everywhere: both fundamental forms are diagonal in (a, b), so a = const and
+    # b = const are the lines of curvature, and the principal directions are r_u and r_v
+    surface = PrincipalHyperbolicParaboloid(**params)
+    a, b = random_params(surface, 300, seed=15, margin=0.0)
+    der = surface.evaluate(a, b)
+    ff = dg.fundamental_forms(der)
+    np.testing.assert_allclose(ff.F, 0.0, atol=1e-12 * np.max(ff.E + ff.G))
+    assert np.abs(ff.M).max() <= 1e-12 * np.abs(np.concatenate([ff.L, ff.N])).max()
+    # closed form: E, G = c^2/4 (cosh^2 p + cosh^2 q + sinh^2 a or b), p, q = (a +- b)/2
+    c = params["c"]
+    chp, chq = np.cosh((a + b) / 2) ** 2, np.cosh((a - b) / 2) ** 2
+    np.testing.assert_allclose(ff.E, c * c / 4 * (chp + chq + np.sinh(a) ** 2), rtol=1e-13)
+    np.testing.assert_allclose(ff.G, c * c / 4 * (chp + chq + np.sinh(b) ** 2), rtol=1e-13)
+    d1, d2 = dg.principal_directions(der)
+    for d in (d1, d2):
+        # (du, dv) along one parameter axis: |the other component| / metric norm ~ 0
+        along = np.minimum(np.abs(d[:, 0]) * np.sqrt(ff.G), np.abs(d[:, 1]) * np.sqrt(ff.E))
+        assert along.max() < 1e-9
+    along_u = np.abs(d1[:, 0]) * np.sqrt(ff.E) > 0.5
+    assert np.all(along_u != (np.abs(d2[:, 0]) * np.sqrt(ff.E) > 0.5))
+
+
+def test_principal_hyperbolic_paraboloid_curvatures_closed_form():
+    # K = -1 / (c^2 W^4), W^2 = 1 + (x^2 + y^2)/c^2; H = -x y / (c^2 W^2)^(3/2) for the upward
+    # normal of the Monge patch, so +x y / ... here (this chart's normal points down)
+    c = HYPAR["c"]
+    surface = PrincipalHyperbolicParaboloid(**HYPAR)
+    a, b = random_params(surface, 300, seed=16, margin=0.0)
+    der = surface.evaluate(a, b)
+    x, y = der.r[:, 0], der.r[:, 1]
+    w2 = 1 + (x * x + y * y) / c ** 2
+    np.testing.assert_allclose(dg.gaussian_curvature(der), -1 / (c * c * w2 ** 2), rtol=1e-12)
+    np.testing.assert_allclose(dg.mean_curvature(der), x * y / (c * c * w2) ** 1.5, rtol=1e-10, atol=1e-16)
+    assert np.all(np.cross(der.r_u, der.r_v)[:, 2] < 0)
+    # the same surface as the Monge patch at the same points: principal curvatures swap sign
+    monge = HyperbolicParaboloid(c, 100.0).evaluate(x, y)
+    k1, k2 = dg.principal_curvatures(der)
+    m1, m2 = dg.principal_curvatures(monge)
+    np.testing.assert_allclose(k1, -m2, rtol=1e-10)
+    np.testing.assert_allclose(k2, -m1, rtol=1e-10)
+    assert dg.find_umbilics(surface) == []
+
+
+def test_principal_hyperbolic_paraboloid_area():
+    # dA = |r_a x r_b| da db = c^2/2 cosh p cosh q W da db; W^2 = 1 + sinh^2 p + sinh^2 q
+    from scipy.integrate import dblquad
+    c, ah, bh = HYPAR["c"], HYPAR["a_half"], HYPAR["b_half"]
+
+    def density(b, a):
+        p, q = (a + b) / 2, (a - b) / 2
+        return c * c / 2 * math.cosh(p) * math.cosh(q) * math.sqrt(1 + math.sinh(p) ** 2 + math.sinh(q) ** 2)
+
+    want, _ = dblquad(density, -ah, ah, -bh, bh, epsabs=1e-9)
+    assert PrincipalHyperbolicParaboloid(**HYPAR).area() == pytest.approx(want, rel=1e-10)
+
+
 def test_periodic_wrap_gives_same_derivatives():
     for name in ("ellipsoid", "dupin_cyclide"):
         surface = catalogue.surfaces()[name]
@@ -237,6 +341,9 @@ def test_ellipsoid_area_formula_sanity():
     (lambda: Ellipsoid(3.0, 2.0, 1.0, pole_axis="w"), r"pole_axis must be one of \['x', 'y', 'z'\]"),
     (lambda: HyperbolicParaboloid(0.0, 10.0), "c must be"),
     (lambda: HyperbolicParaboloid(10.0, float("inf")), "half_width must be"),
+    (lambda: PrincipalHyperbolicParaboloid(0.0, 1.0, 1.0), "c must be"),
+    (lambda: PrincipalHyperbolicParaboloid(100.0, -1.0, 1.0), "a_half must be"),
+    (lambda: PrincipalHyperbolicParaboloid(100.0, 1.0, float("nan")), "b_half must be"),
     (lambda: DupinCyclide(100.0, 100.0, 60.0), "b must be < a"),
     (lambda: DupinCyclide(100.0, 95.0, 20.0), r"mu must lie in \(c, a\)"),
     (lambda: DupinCyclide(100.0, 95.0, 100.0), r"mu must lie in \(c, a\)"),
@@ -254,3 +361,5 @@ def test_names_and_periodicity():
     assert s["ellipsoid"].periodic == (True, False)
     assert s["dupin_cyclide"].periodic == (True, True)
     assert s["hyperbolic_paraboloid"].periodic == (False, False)
+    principal = PrincipalHyperbolicParaboloid(**HYPAR)
+    assert principal.name == "hyperbolic_paraboloid" and principal.periodic == (False, False)

@@ -114,3 +114,31 @@ def test_missing_config_file():
 def test_cyclide_must_be_a_ring(tmp_path):
     (line,) = problems(write(tmp_path, "surface: {kind: dupin_cyclide, a: 100, b: 95, mu: 10}\n"))
     assert "mu must lie in" in line
+
+
+def test_hyperbolic_paraboloid_boundaries(tmp_path):
+    cfg, _ = load_config(write(tmp_path, "surface: {kind: hyperbolic_paraboloid, c: 100, half_width: 50}\n"))
+    assert (cfg.surface.boundary, cfg.surface.half_width, cfg.surface.a_half) == ("rulings", 50, None)
+    cfg, _ = load_config(write(tmp_path, "surface: {kind: hyperbolic_paraboloid, c: 100, boundary: principal, "
+                                         "a_half: 0.875, b_half: 0.5}\n"))
+    assert (cfg.surface.boundary, cfg.surface.a_half, cfg.surface.b_half, cfg.surface.half_width) == (
+        "principal", 0.875, 0.5, None)
+
+
+@pytest.mark.parametrize("fields, want", [
+    ("half_width: 100, a_half: 1", "surface.a_half: belongs to boundary: principal, not rulings; "
+                                   "remove it or set boundary: principal"),
+    ("boundary: principal, a_half: 1, b_half: 1, half_width: 100",
+     "surface.half_width: belongs to boundary: rulings, not principal"),
+    ("boundary: principal, a_half: 1", "surface: b_half is required with boundary: principal"),
+    ("a_half: 1, b_half: 1", "surface.a_half: belongs to boundary: principal"),
+    ("", "surface: half_width is required with boundary: rulings"),
+    ("boundary: principal, a_half: 0, b_half: 1", "surface.a_half: must be > 0, got 0"),
+    ("boundary: principled, a_half: 1, b_half: 1", "surface.boundary: must be one of 'rulings' or 'principal'"),
+])
+def test_hyperbolic_paraboloid_boundary_fields(tmp_path, fields, want):
+    text = "surface: {kind: hyperbolic_paraboloid, c: 100" + (", " + fields if fields else "") + "}\n"
+    lines = problems(write(tmp_path, text))
+    assert any(want in line for line in lines), lines
+    if "required" in want or "principled" in want:
+        assert len(lines) == 1, lines

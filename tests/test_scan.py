@@ -15,7 +15,7 @@ import pytest
 from pipeline import scan as S
 from pipeline.config import load_config
 from pipeline.errors import InputFileError, PipelineError
-from pipeline.geometry.analytic import Ellipsoid, HyperbolicParaboloid
+from pipeline.geometry.analytic import Ellipsoid, HyperbolicParaboloid, PrincipalHyperbolicParaboloid
 from pipeline.scan_report import save_ply, scan_check
 from pipeline.scan_samples import SAMPLES, make_sample, random_pose, synthesize, truth_e_d
 from pipeline.surfaces import surface_stage
@@ -110,11 +110,22 @@ def test_pose_error_and_symmetries_helpers():
     assert S.pose_error(half_turn @ truth, truth, S.symmetries_of(Ellipsoid(3, 2, 1)))[0] < 1e-6
 
 
-@pytest.mark.parametrize("surface", [Ellipsoid(80.0, 60.0, 40.0), HyperbolicParaboloid(100.0, 50.0)])
+@pytest.mark.parametrize("surface", [Ellipsoid(80.0, 60.0, 40.0), HyperbolicParaboloid(100.0, 50.0),
+                                     PrincipalHyperbolicParaboloid(200.0, 0.875, 0.5),
+                                     PrincipalHyperbolicParaboloid(200.0, 0.6, 0.6)])
 def test_symmetries_map_the_surface_onto_itself(surface):
     pts = surface.sample(7, 7).reshape(-1, 3)
+    d = surface.domain
     for sym in S.symmetries_of(surface):
-        assert np.abs(surface.implicit(S.apply_transform(sym, pts))).max() < 1e-9
+        moved = S.apply_transform(sym, pts)
+        assert np.abs(surface.implicit(moved)).max() < 1e-9
+        u, v = surface.inverse(moved)         # and onto the same piece of it
+        assert surface.contains(u, v, tol=1e-9).all()
+
+
+def test_a_principal_hypar_has_more_symmetries_when_square():
+    assert len(S.symmetries_of(PrincipalHyperbolicParaboloid(200.0, 0.875, 0.5))) == 2
+    assert len(S.symmetries_of(PrincipalHyperbolicParaboloid(200.0, 0.6, 0.6))) == 4
 
 
 # ---------------------------------------------------------------- distances

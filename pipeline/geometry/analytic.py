@@ -1,9 +1,10 @@
-"""Analytic surfaces with exact derivatives up to third order: ellipsoid, hyperbolic paraboloid,
-ring Dupin cyclide.
+"""Analytic surfaces with exact derivatives up to third order: ellipsoid, hyperbolic paraboloid
+(over a square bounded by rulings, or over a rectangle of lines of curvature), ring Dupin cyclide.
 
 Units: model space in mm; the ellipsoid and cyclide parameters (u, v) are angles in radians,
-the hyperbolic paraboloid's (u, v) are its x and y in mm. Axes are right-handed; each class
-documents which way its normal r_u x r_v points.
+the hyperbolic paraboloid's (u, v) are its x and y in mm, or, over lines of curvature, its
+dimensionless principal parameters (a, b). Axes are right-handed; each class documents which way
+its normal r_u x r_v points.
 
 Every trigonometric surface here is a quotient (or plain sum) of terms coef * f(u) * g(v) with
 f, g in {1, cos, sin}, so all partial derivatives come from the cycle
@@ -130,6 +131,14 @@ def _positive(name: str, value: float) -> float:
     value = float(value)
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0 (mm), got {value!r}")
+    return value
+
+
+def _positive_number(name: str, value: float) -> float:
+    """`_positive` for a dimensionless parameter (no unit in the message)."""
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     return value
 
 
@@ -278,6 +287,74 @@ class HyperbolicParaboloid(Surface):
 
     def __repr__(self) -> str:
         return f"<HyperbolicParaboloid c={self.c:g} half_width={self.half_width:g}>"
+
+
+class PrincipalHyperbolicParaboloid(Surface):
+    """z = x y / c (mm) in principal parameters (u, v) = (a, b), over |a| <= a_half, |b| <= b_half:
+
+        x = c sinh((a + b) / 2),  y = c sinh((a - b) / 2),  z = x y / c = c (cosh a - cosh b) / 2.
+
+    a = asinh(x/c) + asinh(y/c) and b = asinh(x/c) - asinh(y/c) (dimensionless), so a = const and
+    b = const are the lines of curvature (F = M = 0) and the domain's edges are lines of curvature
+    too: every patch of a net on it has four sides and the strips run its full length (the
+    architectural layout of paper Fig. 21). The z = x y / c of `HyperbolicParaboloid` over another
+    domain; but r_u x r_v = (c^2 / 2) cosh p cosh q (y/c, x/c, -1), p, q = (a +- b) / 2, points
+    down (-z), the other way from there. Not periodic.
+
+    Each coordinate is a function of one of p, q, a, b alone, so its derivatives are those of
+    sinh and cosh times powers of the inner derivatives 1/2 (and -1/2 for q along b).
+    """
+
+    name = "hyperbolic_paraboloid"
+    periodic = (False, False)
+
+    def __init__(self, c: float, a_half: float, b_half: float):
+        self.c = _positive("c", c)
+        self.a_half = _positive_number("a_half", a_half)
+        self.b_half = _positive_number("b_half", b_half)
+        self.domain = Domain(-self.a_half, self.a_half, -self.b_half, self.b_half)
+
+    def _evaluate(self, u, v, order):
+        c = self.c
+        p, q = 0.5 * (u + v), 0.5 * (u - v)
+        # (sinh, cosh) of each argument, indexed by derivative order % 2 for sinh: its even
+        # derivatives are sinh, its odd ones cosh (cosh: the other way round, index 1 - k % 2)
+        hyp = {"p": (np.sinh(p), np.cosh(p)), "q": (np.sinh(q), np.cosh(q)),
+               "a": (np.sinh(u), np.cosh(u)), "b": (np.sinh(v), np.cosh(v))}
+        values = {}
+        for i, j in _indices(order):
+            k = i + j
+            out = np.empty((3, u.shape[0]))
+            # x = c sinh p, dp/da = dp/db = 1/2; y = c sinh q, dq/da = 1/2, dq/db = -1/2
+            np.multiply(hyp["p"][k % 2], c * 0.5 ** k, out=out[0])
+            np.multiply(hyp["q"][k % 2], c * 0.5 ** k * (-1.0) ** j, out=out[1])
+            # z = c/2 cosh a - c/2 cosh b: no mixed derivatives
+            if i == j == 0:
+                np.subtract(hyp["a"][1], hyp["b"][1], out=out[2])
+                out[2] *= 0.5 * c
+            elif j == 0:
+                np.multiply(hyp["a"][1 - i % 2], 0.5 * c, out=out[2])
+            elif i == 0:
+                np.multiply(hyp["b"][1 - j % 2], -0.5 * c, out=out[2])
+            else:
+                out[2] = 0.0
+            values[(i, j)] = out
+        return _pack(values)
+
+    def inverse(self, xyz) -> tuple[np.ndarray, np.ndarray]:
+        """(u, v) = (a, b), each (n,), of points xyz (n, 3): the vertical projection onto the surface."""
+        p = np.atleast_2d(np.asarray(xyz, dtype=float))
+        sx, sy = np.arcsinh(p[:, 0] / self.c), np.arcsinh(p[:, 1] / self.c)
+        return sx + sy, sx - sy
+
+    def implicit(self, xyz) -> np.ndarray:
+        """z - x y / c in mm, (n,); zero on the surface."""
+        p = np.atleast_2d(np.asarray(xyz, dtype=float))
+        return p[:, 2] - p[:, 0] * p[:, 1] / self.c
+
+    def __repr__(self) -> str:
+        return (f"<PrincipalHyperbolicParaboloid c={self.c:g} a_half={self.a_half:g} "
+                f"b_half={self.b_half:g}>")
 
 
 # ---------------------------------------------------------------- ring Dupin cyclide
