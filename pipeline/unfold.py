@@ -9,14 +9,19 @@ with omega_i = Psi_i + delta_i (eq. 3), delta_i the sum of the two delta angles 
 
 - 3 edges: the chord triangle (no freedom but its orientation, `triangle_oriented`).
 - 4 edges (two-sided patches arrive split into 4, section 4.2): Newton on theta_0 with the
-  analytic derivatives of appendix A.1, safeguarded by a bracket inside the feasible interval
-  of theta_0 (where both triangles of the diagonal V1 V3 exist), all quads at once.
+  analytic derivatives of appendix A.1 from the paper's start (4.1), safeguarded by a bracket
+  inside the feasible interval of theta_0 (where both triangles of the diagonal V1 V3 exist),
+  all quads at once; converged when the step is within the tolerance or the next one will be
+  (quadratic convergence: next <= step^2 / previous step), about two iterations.
 - N >= 5: N - 3 unknowns, triangles fanned from V_(N-1), Newton with the exact Hessian
   (forward-mode derivatives through the fan), a saddle-free modification and a backtracking line
-  search, all patches with the same N at once. Concave vertices follow eqs. 18-21: with the
-  angle alpha at V_(i+1) taken as the branch of pi - arg(V_(N-1) - V_(i+1)) continuous in
-  theta_i, theta_i < 0 gives alpha = 2 pi - acos(.) and theta_i > pi gives alpha = -acos(.),
-  and beta = pi - theta - alpha in every case.
+  search (`_FanNewton`), every patch and labelling with the same N at once. Concave vertices
+  follow eqs. 18-21: with the angle alpha at V_(i+1) taken as the branch of
+  pi - arg(V_(N-1) - V_(i+1)) continuous in theta_i, theta_i < 0 gives alpha = 2 pi - acos(.)
+  and theta_i > pi gives alpha = -acos(.), and beta = pi - theta - alpha in every case. The
+  first start is the closed polygon nearest to the estimated angles (`_closed_start`, a
+  labelling-free Gauss-Newton iteration on the closure conditions), at which Newton has usually
+  converged already; the paper's start (as in 4.1) begins every other labelling.
 
 Vertex labelling: the corner with the largest estimated polygon angle becomes V1 (quads) or
 V_(N-1) (N >= 5), where the fan's diagonals stay inside a polygon with one concave vertex,
@@ -30,8 +35,14 @@ curved outline is an ordinary counter-clockwise curve; the estimated angles Psi*
 delta are then negative or reflex in pairs. The minimiser does not depend on the labelling but
 which local minimum Newton reaches does, so such quads and every fan are also solved in the
 other labellings, as signed fans, and as the mirror image of the chord polygon (the 4.1 and 4.3
-formulas on -Psi); the converged solution with the smallest F_ang whose outline runs
-counter-clockwise is kept (`_solve_labelled`). Triangles choose their orientation the same way.
+formulas on -Psi), all these attempts in one batch; the converged solution with the smallest
+F_ang whose outline runs counter-clockwise is kept, and a patch stops trying once a solution is
+provably near the optimum or two attempts agree (`_solve_labelled`). Triangles choose their
+orientation the same way.
+
+Speed: everything is vectorised over patches (and attempts), so the cost is the number of numpy
+calls, not of patches: the solvers count passes, not rows, and the outlines are placed with
+complex arithmetic in a few whole-array operations.
 """
 from __future__ import annotations
 
@@ -59,6 +70,7 @@ class Tolerances:
     closure: float = 1e-8              # polygon closure error / perimeter above this: failure
     boundary_hit: float = 1e-7         # a minimum this close (rad) to the feasible end: failure
     line_search_steps: int = 40        # halvings of the N >= 5 Newton step
+    line_search_batch: int = 4         # step lengths tried per pass once the full step fails
     hessian_floor: float = 1e-10       # smallest eigenvalue used in the modified Hessian
     armijo: float = 1e-4               # sufficient decrease of the N >= 5 line search
     roundoff: float = 1e-12            # relative slack of F in that test (round-off level)
@@ -66,6 +78,9 @@ class Tolerances:
     optimal_slack: float = 0.5         # F_ang within (1 + this) * excess^2 / N is optimal ...
     optimal_floor: float = 1e-9        # ... or within this (rad) per corner of it
     same_minimum: float = 1e-6         # two solves whose F_ang agree this closely found one minimum
+    closed_change: float = 1e-10       # closed start (N >= 5): Gauss-Newton until the angles move less
+    closed_reach: float = 0.5          # ... and used only within this (rad) of the estimates
+    start_match: float = 1e-8          # a fan passes through given angles to this (rad)
 
 
 TOL = Tolerances()
@@ -182,16 +197,12 @@ class Quads:
 def _acos3(x, x1, x2, clip=TOL.acos_clip):
     """acos(x) and its first and second derivatives along a parameter, from x, x', x''.
 
-    (acos x)' = -x' / sqrt(1 - x^2); (acos x)'' = -(x'' (1 - x^2) + x x'^2) / (1 - x^2)^(3/2).
+    (acos x)' = -x' / sqrt(1 - x^2); (acos x)'' = -(x'' + x (acos x)'^2) / sqrt(1 - x^2).
     """
-    xc = np.clip(x, -1.0, 1.0)
-    s2 = np.maximum(1.0 - xc * xc, clip)
-    s = np.sqrt(s2)
-    return np.arccos(xc), -x1 / s, -(x2 * s2 + xc * x1 * x1) / (s2 * s)
-
-
-def _outer(a, b):
-    return a[..., :, None] * b[..., None, :]
+    xc = np.minimum(np.maximum(x, -1.0), 1.0)
+    s = np.sqrt(np.maximum(1.0 - xc * xc, clip))
+    d1 = -x1 / s
+    return np.arccos(xc), d1, -(x2 + xc * d1 * d1) / s
 
 
 # ---------------------------------------------------------------- four-sided patches (4.1, A.1)
@@ -249,14 +260,12 @@ def _quad_feasible(a, b, c, d):
     e_lo = np.maximum(np.abs(a - d), np.abs(b - c))
     e_hi = np.minimum(a + d, b + c)
     ok = e_lo < e_hi
-    ad2 = 2.0 * a * d
-    lo = np.arccos(np.clip((a * a + d * d - e_lo * e_lo) / ad2, -1.0, 1.0))
-    hi = np.arccos(np.clip((a * a + d * d - e_hi * e_hi) / ad2, -1.0, 1.0))
-    return lo, hi, ok
+    a2d2, ad2 = a * a + d * d, 2.0 * a * d
+    return _acos_c((a2d2 - e_lo * e_lo) / ad2), _acos_c((a2d2 - e_hi * e_hi) / ad2), ok
 
 
 def _acos_c(x):
-    return np.arccos(np.clip(x, -1.0, 1.0))
+    return np.arccos(np.minimum(np.maximum(x, -1.0), 1.0))
 
 
 def quad_initial(a, b, c, d, delta, target):
@@ -278,12 +287,67 @@ def quad_initial(a, b, c, d, delta, target):
     return (est0 + est1 + est2 + est3) / 4.0
 
 
+class _QuadNewtonTerms:
+    """F'/2 and F''/2 (eq. 12 and its derivative) of P quads at theta0, for the iterations of
+    `solve_quads`: the chain of A.1 through e = |V1 V3| (the same as `quad_angles`), with the
+    per-quad constants computed once and no per-corner arrays stacked."""
+
+    def __init__(self, a, b, c, d, delta, target):
+        self.ad = a * d
+        self.a2d2 = a * a + d * d
+        # cos alpha0 (A-9) and cos theta1 (A-10) as (M + e^2) / (2 L e), rows (alpha0, theta1)
+        self.M = np.array([a * a - d * d, b * b - c * c])
+        self.iL = 0.5 / np.array([a, b])
+        # cos alpha1 = (b^2 + c^2 - e^2) / (2 b c) (A-11)
+        self.bc2 = b * b + c * c
+        self.ibc = 0.5 / (b * c)
+        self.dd = np.ascontiguousarray((delta - target).T)    # r_i = psi_i + dd_i
+        self.dd_sum = TWO_PI + self.dd.sum(0)
+
+    def __call__(self, theta0):
+        cos0, sin0 = np.cos(theta0), np.sin(theta0)
+        e2 = self.a2d2 - 2.0 * self.ad * cos0                  # eq. 4
+        ie = 1.0 / np.sqrt(e2)
+        e1 = self.ad * sin0 * ie                               # (A-8)
+        ee = (self.ad * cos0 - e1 * e1) * ie                   # (A-19)
+        ie2 = ie * ie
+        x = (self.M + e2) * self.iL * ie
+        x_e = (e2 - self.M) * self.iL * ie2
+        x_ee = 2.0 * self.M * self.iL * ie2 * ie
+        ang, ang1, ang2 = _acos3(x, x_e * e1, x_ee * (e1 * e1) + x_e * ee)     # (A-20), (A-21)
+        k = 2.0 * self.ad * self.ibc
+        al1, al1_1, al1_2 = _acos3((self.bc2 - e2) * self.ibc, -k * sin0, -k * cos0)   # (A-22)
+        # residuals of eq. 10; the angle sum gives r3, Psi_3' = -(1 + u1 + al1'), Psi_3'' likewise
+        r0 = theta0 + self.dd[0]
+        r1 = ang[0] + ang[1] + self.dd[1]
+        r2 = al1 + self.dd[2]
+        r3 = self.dd_sum - r0 - r1 - r2
+        u1, w1 = ang1[0] + ang1[1], ang2[0] + ang2[1]
+        u3 = 1.0 + u1 + al1_1
+        half_f1 = (r0 - r3) + (r1 - r3) * u1 + (r2 - r3) * al1_1
+        half_f2 = 1.0 + u1 * u1 + al1_1 * al1_1 + u3 * u3 + (r1 - r3) * w1 + (r2 - r3) * al1_2
+        return half_f1, half_f2
+
+
+def _quad_psi(theta0, a, b, c, d):
+    """Polygon angles Psi (P, 4) of eq. 10 at theta0 (no derivatives)."""
+    e2 = a * a + d * d - 2.0 * a * d * np.cos(theta0)
+    e = np.sqrt(e2)
+    al0 = _acos_c((a * a + e2 - d * d) / (2.0 * a * e))
+    th1 = _acos_c((b * b + e2 - c * c) / (2.0 * b * e))
+    al1 = _acos_c((b * b + c * c - e2) / (2.0 * b * c))
+    psi1 = th1 + al0
+    return np.array([theta0, psi1, al1, TWO_PI - theta0 - psi1 - al1]).T
+
+
 def solve_quads(a, b, c, d, delta, target, *, max_iterations: int = 30, tolerance: float = 1e-12,
                 tol: Tolerances = TOL):
     """Minimise F_ang over theta0 for P quads at once (eqs. 4-12, A.1).
 
     Safeguarded Newton on F' = 0: a bracket [lo, hi] inside the feasible interval shrinks with
     the sign of F'; a Newton step that leaves it, or meets F'' <= 0, is replaced by bisection.
+    Every pass evaluates all P quads (cheaper than gathering the unconverged ones) and keeps
+    the converged ones as they are.
     Returns (theta0 (P,), psi (P, 4), iterations (P,), converged (P,), reasons [str|None]).
     """
     a, b, c, d = (np.asarray(t, float) for t in (a, b, c, d))
@@ -292,46 +356,41 @@ def solve_quads(a, b, c, d, delta, target, *, max_iterations: int = 30, toleranc
     hi = np.where(ok, hi - tol.feasible_margin, PI)
     ok &= lo < hi
     lo0, hi0 = lo.copy(), hi.copy()
-    x = np.clip(quad_initial(a, b, c, d, delta, target), lo, hi)
+    x = np.minimum(np.maximum(quad_initial(a, b, c, d, delta, target), lo), hi)
     x = np.where(ok, x, 0.5 * (lo + hi))
+    terms = _QuadNewtonTerms(a, b, c, d, delta, target)
     active = ok.copy()
     iters = np.zeros(a.shape, int)
     done = np.zeros(a.shape, bool)
-    psi = np.zeros((len(a), 4))
-    f1 = np.zeros(len(a))
-    f2 = np.zeros(len(a))
+    was_newton, last_step = np.zeros(len(a), bool), np.zeros(len(a))
+    f1 = f2 = np.zeros(len(a))
     for _ in range(max_iterations):
         if not active.any():
             break
-        if active.all():   # the usual first iterations: no gathering
-            idx, xi, args = slice(None), x, (a, b, c, d, delta, target)
-        else:
-            idx = np.flatnonzero(active)
-            xi = x[idx]
-            args = (a[idx], b[idx], c[idx], d[idx], delta[idx], target[idx])
-        psi_i, dpsi_i, _, f1_i, f2_i = _quad_eval(xi, *args)
-        lo_i = np.where(f1_i < 0, np.maximum(lo[idx], xi), lo[idx])
-        hi_i = np.where(f1_i > 0, np.minimum(hi[idx], xi), hi[idx])
-        lo[idx], hi[idx] = lo_i, hi_i
+        # every row is evaluated (cheaper than gathering the active ones); the others keep x,
+        # and since x always lies in [lo, hi] their brackets only close in on it
+        f1, f2 = terms(x)                  # F'/2, F''/2
+        lo = np.where(f1 < 0, x, lo)
+        hi = np.where(f1 > 0, x, hi)
         with np.errstate(divide="ignore", invalid="ignore"):
-            newton = xi - f1_i / f2_i
-        good = (f2_i > 0) & np.isfinite(newton) & (newton >= lo_i) & (newton <= hi_i)
-        xn = np.where(good, newton, 0.5 * (lo_i + hi_i))
-        xn = np.where(f1_i == 0.0, xi, xn)
-        step = xn - xi
-        fin = np.abs(step) <= tolerance
-        x[idx] = xn
-        # angles at the new point: for the final step (|step| <= tolerance) this first-order
-        # update is exact to O(step^2) and spares one more evaluation
-        psi[idx] = psi_i + dpsi_i * step[:, None]
-        f1[idx], f2[idx] = f1_i, f2_i
-        iters[idx] += 1
-        done[idx] |= fin
-        active[idx] &= ~fin
+            newton = x - f1 / f2
+        good = (f2 > 0) & (newton >= lo) & (newton <= hi)          # False for NaN
+        xn = np.where(f1 == 0.0, x, np.where(good, newton, 0.5 * (lo + hi)))
+        step = np.abs(xn - x)
+        # converged: this step is within tolerance, or the next one will be (two Newton steps
+        # in a row shrinking at least linearly: next <= step^2 / previous step)
+        fin = (step <= tolerance) | (good & was_newton & (step * step <= tolerance * last_step))
+        was_newton, last_step = good, step
+        x = np.where(active, xn, x)
+        iters += active
+        done |= active & fin
+        active &= ~fin
     if not done.all():
         rest = ~done
-        psi[rest], _, _, f1[rest], f2[rest] = _quad_eval(x[rest], a[rest], b[rest], c[rest], d[rest],
-                                                         delta[rest], target[rest])
+        f1, f2 = f1.copy(), f2.copy()
+        f1[rest], f2[rest] = (t[rest] for t in terms(x))
+    f1, f2 = 2.0 * f1, 2.0 * f2
+    psi = _quad_psi(x, a, b, c, d)
     # every failure gets its reason; the first that applies wins
     at_end = np.minimum(x - lo0, hi0 - x) < tol.boundary_hit
     checks = [(~ok, "side lengths admit no quadrilateral (longest diagonal range empty)"),
@@ -350,32 +409,130 @@ def solve_quads(a, b, c, d, delta, target, *, max_iterations: int = 30, toleranc
 
 
 # ---------------------------------------------------------------- N >= 5 (4.3)
+# Layout: inside the N >= 5 code the row index (patch or attempt) is the LAST axis, so that a
+# per-row coefficient multiplies a gradient (n, R) or Hessian (n, n, R) without broadcasting
+# axes (about twice as fast as (R, n, n) at the sizes met here). The public functions take and
+# return the (P, ...) layout.
+
+def _tri_values(p, q, th):
+    """Triangle (V_(N-1), V_i, V_(i+1)) of the fan with |V_i V_(N-1)| = p, |V_i V_(i+1)| = q and
+    the angle th at V_i: e = |V_(i+1) V_(N-1)| and alpha, the angle at V_(i+1) (the continuous
+    branch of the module docstring, eqs. 18-21). Also w = V_(N-1) - V_(i+1) = p e^(i th) - q as a
+    complex number in the frame of V_i V_(N-1)."""
+    w = p * np.exp(1j * th) - q
+    return np.abs(w), PI - np.angle(w) - TWO_PI * (th > PI), w
+
 
 def _tri_free(p, q, th):
-    """Triangle (V_(N-1), V_i, V_(i+1)) with |V_i V_(N-1)| = p, |V_i V_(i+1)| = q, angle th at V_i.
+    """The fan triangle of `_tri_values` with the partials of lambda' = ln e and of alpha in
+    (lambda = ln p, th), for the chain rule through the fan.
 
-    Returns e = |V_(i+1) V_(N-1)| and alpha (angle at V_(i+1), continuous branch, see module
-    docstring) with their partials in (p, th): (e, e_p, e_t, e_pp, e_pt, e_tt, al, a_p, ...).
+    ln w = ln e + i (pi - alpha) (mod 2 pi), and every partial comes from
+    z = d(ln w)/d(lambda) = p e^(i th) / w = 1 + q / w and y = z - z^2: d(ln w)/d th = i z,
+    d2/d lambda2 = y, d2/d lambda d th = i y, d2/d th2 = -y. Returns e, alpha and the partials
+    f (5, 2, R): rows d/d lambda, d/d th, d2/d lambda2, d2/d lambda d th, d2/d th2; columns
+    ln e (the real parts) and alpha (minus the imaginary parts).
     """
-    c, s = np.cos(th), np.sin(th)
-    g = p * p + q * q - 2.0 * p * q * c
-    e = np.sqrt(g)
-    e_p = (p - q * c) / e
-    e_t = p * q * s / e
-    e_pp = (1.0 - e_p * e_p) / e
-    e_pt = (q * s - e_p * e_t) / e
-    e_tt = (p * q * c - e_t * e_t) / e
-    phi = np.arctan2(p * s, p * c - q)
-    phi = np.where(th > PI, phi + TWO_PI, phi)
-    al = PI - phi
-    g_p, g_t = 2.0 * (p - q * c), 2.0 * p * q * s
-    num_t = p * p - p * q * c
-    a_p = q * s / g
-    a_t = -num_t / g
-    a_pp = -q * s * g_p / (g * g)
-    a_pt = q * c / g - q * s * g_t / (g * g)
-    a_tt = -p * q * s / g + num_t * g_t / (g * g)
-    return e, e_p, e_t, e_pp, e_pt, e_tt, al, a_p, a_t, a_pp, a_pt, a_tt
+    e, al, w = _tri_values(p, q, th)
+    z = 1.0 + q / w
+    y = z - z * z
+    nz, ny = -z, -y
+    return e, al, np.array([[z.real, nz.imag], [nz.imag, nz.real], [y.real, ny.imag],
+                            [ny.imag, ny.real], [ny.real, y.imag]])
+
+
+def _chain(f, gl, hl, gg, i):
+    """Gradients (2, n, R) and Hessians (2, n, n, R) in theta of the two functions
+    f(lambda, theta_i) of `_tri_free`, lambda = ln p a function of theta_0 .. theta_(i-1) with
+    gradient gl (n, R), Hessian hl and gg = gl gl^T, from their partials f (5, 2, R)."""
+    f_l, f_t, f_ll, f_lt, f_tt = f
+    g = f_l[:, None] * gl
+    g[:, i] = f_t                    # gl[i] = 0: lambda does not depend on theta_i
+    h = f_ll[:, None, None] * gg + f_l[:, None, None] * hl
+    x = f_lt[:, None] * gl
+    h[:, i] += x
+    h[:, :, i] += x
+    h[:, i, i] = f_tt                # the terms above are 0 at (i, i)
+    return g, h
+
+
+def _chain_first(f, n):
+    """`_chain` for the first triangle, whose side p = s_(N-1) is fixed."""
+    R = f.shape[-1]
+    g = np.zeros((2, n, R))
+    h = np.zeros((2, n, n, R))
+    g[:, 0] = f[1]
+    h[:, 0, 0] = f[4]
+    return g, h
+
+
+def _last_triangle(p, q, r):
+    """Last fan triangle (V_(N-1), V_(N-3), V_(N-2)) with sides p = |V_(N-3) V_(N-1)|, q = s_(N-3),
+    r = s_(N-2): cos theta_(N-3) = A + B, A = p / 2q, B = (q^2 - r^2) / 2qp, and cos alpha_(N-3).
+    The triangle exists where both cosines lie in [-1, 1]."""
+    A, B = p / (2.0 * q), (q * q - r * r) / (2.0 * q * p)
+    return A, B, (q * q + r * r - p * p) / (2.0 * q * r)
+
+
+def _fan_jets(theta, s):
+    """Polygon angles psi (N, R) of eqs. 13-16 with their gradients (N, n, R) and Hessians
+    (N, n, n, R) in the n = N - 3 fan angles theta (n, R), rows last; s (N, R) the sides,
+    s_k = |V_k V_(k+1)|. Also `feasible` (R,): the last triangle (V_(N-1), V_(N-3), V_(N-2))
+    exists. The fan is followed in lambda = ln |V_i V_(N-1)|, with the jets (value, gradient,
+    Hessian) of lambda and alpha of each triangle side by side (`_tri_free`, `_chain`)."""
+    n, R = theta.shape
+    N = n + 3
+    psi = np.empty((N, R))
+    gpsi = np.zeros((N, n, R))
+    hpsi = np.zeros((N, n, n, R))
+    psi[0] = theta[0]                                   # eq. 13
+    gpsi[0, 0] = 1.0
+    p = s[N - 1]
+    for i in range(n):
+        e, al, f = _tri_free(p, s[i], theta[i])
+        if i == 0:
+            g, h = _chain_first(f, n)
+        else:
+            g, h = _chain(f, g[0], h[0], g[0][:, None] * g[0][None, :], i)
+        p = e
+        if i + 1 < n:                                   # eq. 14: psi_(i+1) = theta_(i+1) + alpha_i
+            psi[i + 1] = theta[i + 1] + al
+            gpsi[i + 1] = g[1]
+            gpsi[i + 1, i + 1] = 1.0
+            hpsi[i + 1] = h[1]
+    # last triangle (eqs. 14 for N - 3, 15): sides p = e^lambda, q = s_(N-3), r = s_(N-2), and
+    # d/d lambda = p d/dp: cos theta_(N-3) = A + B has derivatives A - B, A + B; cos alpha_(N-3)
+    # has -p^2 / (q r) and twice that
+    A, B, xa = _last_triangle(p, s[N - 3], s[N - 2])
+    x, xa_l = np.array([A + B, xa]), -p * p / (s[N - 3] * s[N - 2])
+    feasible = (np.abs(x) <= 1.0).all(0)                # the last triangle exists
+    v, v_l, v_ll = _acos3(x, np.array([A - B, xa_l]), np.array([x[0], 2.0 * xa_l]))
+    gl, hl = g[0], h[0]
+    psi[N - 3:N - 1] = v
+    gpsi[N - 3:N - 1] = v_l[:, None] * gl
+    hpsi[N - 3:N - 1] = v_ll[:, None, None] * (gl[:, None] * gl[None, :]) + v_l[:, None, None] * hl
+    psi[N - 3] += al
+    gpsi[N - 3] += g[1]
+    hpsi[N - 3] += h[1]
+    # eq. 16: psi_(N-1) = sum of the betas = (N - 2) pi - every other angle of the triangles
+    psi[N - 1] = (N - 2) * PI - psi[:N - 1].sum(0)
+    gpsi[N - 1] = -gpsi[:N - 1].sum(0)
+    hpsi[N - 1] = -hpsi[:N - 1].sum(0)
+    return psi, gpsi, hpsi, feasible
+
+
+def _fan_eval(theta, s, d):
+    """F_ang (eq. 22) (R,), gradient (n, R), Hessian (n, n, R) at theta (n, R), rows last; d (N, R)
+    = delta - target. Also psi (N, R), its gradient (N, n, R) and feasibility (R,): the last
+    triangle exists and every value is finite (no diagonal of zero length)."""
+    psi, gpsi, hpsi, feasible = _fan_jets(theta, s)
+    r = psi + d
+    F = (r * r).sum(0)
+    grad = 2.0 * np.einsum("kr,kir->ir", r, gpsi)
+    hess = 2.0 * (np.einsum("kir,kjr->ijr", gpsi, gpsi) + np.einsum("kr,kijr->ijr", r, hpsi))
+    with np.errstate(invalid="ignore", over="ignore"):
+        feasible &= np.isfinite(F + grad.sum(0) + hess.sum((0, 1)))
+    return F, grad, hess, psi, gpsi, feasible
 
 
 def fan_angles(theta, s):
@@ -385,76 +542,16 @@ def fan_angles(theta, s):
     Also returns `feasible` (P,): the last triangle (V_(N-1), V_(N-3), V_(N-2)) exists.
     """
     theta = np.asarray(theta, float)
-    P, n = theta.shape
-    N = n + 3
-    eye = np.eye(n)
-    p = s[:, N - 1]
-    gp = np.zeros((P, n))
-    hp = np.zeros((P, n, n))
-    psi = np.zeros((P, N))
-    gpsi = np.zeros((P, N, n))
-    hpsi = np.zeros((P, N, n, n))
-    sum_v = np.zeros(P)          # sum of theta_j + alpha_j over the triangles
-    sum_g = np.zeros((P, n))
-    sum_h = np.zeros((P, n, n))
-    al_prev = ga_prev = ha_prev = None
-    for i in range(n):
-        ei = eye[i]
-        e, e_p, e_t, e_pp, e_pt, e_tt, al, a_p, a_t, a_pp, a_pt, a_tt = _tri_free(p, s[:, i], theta[:, i])
-        gpe = _outer(gp, ei) + _outer(ei[None, :], gp)
-        ge = e_p[:, None] * gp + e_t[:, None] * ei
-        he = (e_pp[:, None, None] * _outer(gp, gp) + e_p[:, None, None] * hp
-              + e_pt[:, None, None] * gpe + e_tt[:, None, None] * _outer(ei, ei)[None])
-        ga = a_p[:, None] * gp + a_t[:, None] * ei
-        ha = (a_pp[:, None, None] * _outer(gp, gp) + a_p[:, None, None] * hp
-              + a_pt[:, None, None] * gpe + a_tt[:, None, None] * _outer(ei, ei)[None])
-        psi[:, i] = theta[:, i] + (al_prev if i else 0.0)
-        gpsi[:, i] = ei + (ga_prev if i else 0.0)
-        if i:
-            hpsi[:, i] = ha_prev
-        sum_v += theta[:, i] + al
-        sum_g += ei + ga
-        sum_h += ha
-        p, gp, hp = e, ge, he
-        al_prev, ga_prev, ha_prev = al, ga, ha
-    # last triangle: all three sides known (p, q = s_(N-3), r = s_(N-2))
-    q, r = s[:, N - 3], s[:, N - 2]
-    xt = (p * p + q * q - r * r) / (2.0 * q * p)
-    xt_p = 1.0 / (2.0 * q) - (q * q - r * r) / (2.0 * q * p * p)
-    xt_pp = (q * q - r * r) / (q * p ** 3)
-    xa = (q * q + r * r - p * p) / (2.0 * q * r)
-    xa_p = -p / (q * r)
-    xa_pp = -1.0 / (q * r)
-    feasible = (np.abs(xt) <= 1.0) & (np.abs(xa) <= 1.0) & np.isfinite(p)
-    tl, tl_1, tl_2 = _acos3(xt, xt_p, xt_pp)
-    aL, aL_1, aL_2 = _acos3(xa, xa_p, xa_pp)
-    gtl = tl_1[:, None] * gp
-    htl = tl_2[:, None, None] * _outer(gp, gp) + tl_1[:, None, None] * hp
-    gal = aL_1[:, None] * gp
-    hal = aL_2[:, None, None] * _outer(gp, gp) + aL_1[:, None, None] * hp
-    psi[:, N - 3] = tl + al_prev
-    gpsi[:, N - 3] = gtl + ga_prev
-    hpsi[:, N - 3] = htl + ha_prev
-    psi[:, N - 2] = aL
-    gpsi[:, N - 2] = gal
-    hpsi[:, N - 2] = hal
-    sum_v += tl + aL
-    sum_g += gtl + gal
-    sum_h += htl + hal
-    psi[:, N - 1] = (N - 2) * PI - sum_v          # eq. 16: sum of beta_j = pi - theta_j - alpha_j
-    gpsi[:, N - 1] = -sum_g
-    hpsi[:, N - 1] = -sum_h
-    return psi, gpsi, hpsi, feasible
+    psi, gpsi, hpsi, feasible = _fan_jets(np.ascontiguousarray(theta.T), np.ascontiguousarray(np.asarray(s, float).T))
+    return psi.T, np.moveaxis(gpsi, -1, 0), np.moveaxis(hpsi, -1, 0), feasible
 
 
 def fan_f_ang(theta, s, delta, target):
     """F_ang (eq. 22) (P,), gradient (P, n), Hessian (P, n, n) and feasibility (P,)."""
-    psi, g, h, feasible = fan_angles(theta, s)
-    r = psi + delta - target
-    F = (r * r).sum(-1)
-    grad = 2.0 * np.einsum("pk,pki->pi", r, g)
-    hess = 2.0 * (np.einsum("pki,pkj->pij", g, g) + np.einsum("pk,pkij->pij", r, h))
-    return F, grad, hess, feasible
+    theta = np.asarray(theta, float)
+    d = np.ascontiguousarray((np.asarray(delta, float) - target).T)
+    F, g, h, _, _, feasible = _fan_eval(np.ascontiguousarray(theta.T), np.ascontiguousarray(np.asarray(s, float).T), d)
+    return F, g.T, np.moveaxis(h, -1, 0), feasible
 
 
 def _fan_thetas_from_vertices(V):
@@ -471,123 +568,329 @@ def _fan_thetas_from_vertices(V):
 def _cyclic_polygon(s):
     """Vertices (P, N, 2) of the convex polygon inscribed in a circle with sides s (P, N).
 
-    Central angles 2 asin(s_k / 2R); R by bisection on the monotone closing condition, with the
-    centre inside (sum = 2 pi) or outside (the longest side's angle = sum of the others).
+    With Theta the central angle of the longest side, R = s_max / (2 sin(Theta / 2)) and the others'
+    angles 2 asin((s_k / s_max) sin(Theta / 2)) close the polygon when they add up to
+    2 pi - Theta: a monotone equation in Theta on (0, pi] when the centre is inside the polygon,
+    on (pi, 2 pi) when it is outside; safeguarded Newton (bisection where a step leaves the
+    bracket). Sides that admit no polygon give R = 1e6 s_max / 2.
     """
     P, N = s.shape
-    smax = s.max(1)
+    rows = np.arange(P)
     kmax = s.argmax(1)
-
-    def total(R):
-        return 2.0 * np.arcsin(np.clip(s / (2.0 * R[:, None]), -1.0, 1.0))
-
-    r0 = smax / 2.0
-    inside = total(r0).sum(1) >= TWO_PI
-    lo, hi = r0.copy(), r0 * 1e6
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        ang = total(mid)
-        big = ang[np.arange(P), kmax]
-        f_in = ang.sum(1) - TWO_PI                  # decreasing in R
-        f_out = (ang.sum(1) - big) - big            # others minus longest: changes sign once
-        small = np.where(inside, f_in > 0, f_out < 0)      # R still too small
-        lo = np.where(small, mid, lo)
-        hi = np.where(small, hi, mid)
-    R = 0.5 * (lo + hi)
-    ang = total(R)
-    ang[np.arange(P), kmax] = np.where(inside, ang[np.arange(P), kmax], TWO_PI - ang[np.arange(P), kmax])
+    smax = s[rows, kmax]
+    rho = s / smax[:, None]
+    rho[rows, kmax] = 0.0                       # the longest side's own angle is Theta
+    T = np.full(P, PI)
+    inside = (2.0 * np.arcsin(rho)).sum(1) >= PI          # the angles close at Theta = pi
+    lo = np.where(inside, 0.0, PI)
+    hi = np.where(inside, PI, TWO_PI - 2e-6)              # R <= 1e6 s_max / 2
+    for _ in range(100):
+        x = rho * np.sin(0.5 * T)[:, None]
+        f = T + 2.0 * np.arcsin(x).sum(1) - TWO_PI        # sum of the central angles - 2 pi
+        slope = 1.0 + (rho * np.cos(0.5 * T)[:, None] / np.sqrt(np.maximum(1.0 - x * x, 1e-300))).sum(1)
+        below = f < 0.0
+        lo, hi = np.where(below, T, lo), np.where(below, hi, T)
+        T_new = T - f / slope
+        T_new = np.where((T_new > lo) & (T_new < hi) | (f == 0.0), T_new, 0.5 * (lo + hi))
+        step = np.abs(T_new - T).max()
+        T = T_new
+        if step <= 1e-15:
+            break
+    half = np.sin(0.5 * T)
+    ang = 2.0 * np.arcsin(rho * half[:, None])
+    ang[rows, kmax] = T
     cum = np.concatenate([np.zeros((P, 1)), np.cumsum(ang, 1)[:, :-1]], 1)
-    return R[:, None, None] * np.stack([np.cos(cum), np.sin(cum)], -1)
+    return (smax / (2.0 * half))[:, None, None] * np.stack([np.cos(cum), np.sin(cum)], -1)
 
 
-def fan_initial(s, delta, target):
-    """Start for N >= 5 (as in 4.1): Psi_i* = target_i - delta_i fixes theta_0 = Psi_0* and, in
-    turn, theta_i = Psi_i* - alpha_(i-1); where the last triangle then fails to exist, the fan
-    angles of the cyclic polygon with the same sides are used. (P, N - 3)."""
+def _fan_chain(s, psi):
+    """The fan (4.1, 4.3) through the angles psi (P, N): theta_0 = Psi_0 and, in turn,
+    theta_i = Psi_i - alpha_(i-1) (P, N - 3). Also the angles Psi_(N-3), Psi_(N-2) (P, 2) that
+    its last triangle gives (eqs. 14, 15), NaN where that triangle does not exist."""
     P, N = s.shape
-    n = N - 3
-    ps = target - delta
-    theta = np.zeros((P, n))
+    theta = np.zeros((P, N - 3))
     p = s[:, N - 1]
     al = np.zeros(P)
-    for i in range(n):
-        theta[:, i] = ps[:, i] - al
-        tri = _tri_free(p, s[:, i], theta[:, i])
-        p, al = tri[0], tri[6]
-    _, _, _, feasible = fan_angles(theta, s)
+    for i in range(N - 3):
+        theta[:, i] = psi[:, i] - al
+        p, al = _tri_values(p, s[:, i], theta[:, i])[:2]
+    A, B, xa = _last_triangle(p, s[:, N - 3], s[:, N - 2])
+    with np.errstate(invalid="ignore"):
+        last = np.stack([np.arccos(A + B) + al, np.arccos(xa)], -1)     # NaN beyond [-1, 1]
+    return theta, last
+
+
+def fan_initial(s, delta, target, psi_start=None):
+    """Start for N >= 5 (as in 4.1): Psi_i* = target_i - delta_i (or psi_start (P, N)) fixes
+    theta_0 = Psi_0* and, in turn, theta_i = Psi_i* - alpha_(i-1) (`_fan_chain`); where the
+    last triangle then fails to exist, the fan angles of the cyclic polygon with the same sides
+    are used. (P, N - 3)."""
+    theta, last = _fan_chain(s, target - delta if psi_start is None else psi_start)
+    feasible = np.isfinite(last).all(1)
     if not feasible.all():
-        cyc = _fan_thetas_from_vertices(_cyclic_polygon(s))
-        theta = np.where(feasible[:, None], theta, cyc)
+        theta[~feasible] = _fan_thetas_from_vertices(_cyclic_polygon(s[~feasible]))
     return theta
+
+
+def _fan_through(s, psi, order, tol: Tolerances = TOL):
+    """The first rotation in order (G, N) (`_labellings`) whose fan passes through the polygon
+    with angles psi (G, N) (its last triangle gives them back), and whether one does (G,)."""
+    G, N = s.shape
+    roll = order[:, 0].copy()
+    fits = np.zeros(G, bool)
+    todo = np.arange(G)
+    for r in range(N):
+        gather = (np.arange(N)[None, :] + order[todo, r][:, None]) % N
+        at = (todo[:, None], gather)
+        last = _fan_chain(s[at], psi[at])[1]
+        ok = np.abs(last - psi[at][:, N - 3:N - 1]).max(1) <= tol.start_match   # False for NaN
+        roll[todo[ok]] = order[todo[ok], r]
+        fits[todo[ok]] = True
+        todo = todo[~ok]
+        if not len(todo):
+            break
+    return roll, fits
+
+
+def _closed_start(s, est, tol: Tolerances = TOL, iterations: int = 8):
+    """Angles (G, N) of the closed polygon with sides s nearest to est (G, N): F_ang (eq. 22) is
+    |Psi - Psi*|^2 with Psi* = est, minimised here over the polygons that close (angle sum
+    (N - 2) pi, V_N = V_0) without a labelling, by Gauss-Newton on the constraints: at each
+    iterate Psi the closure is linearised, dV_N / dPsi_k = w_k = -i (V_N - V_k) (corners as
+    complex numbers, w_0 = 0), and Psi becomes the point of that linear set nearest to est:
+    est + a / N + Re(conj(w~_k) mu), w~ = w - mean(w), a the angle-sum defect and the complex
+    mu from sum w~_k Re(conj(w~_k) mu) = (S1 mu + S2 conj(mu)) / 2 = b (S1 = sum |w~|^2,
+    S2 = sum w~^2, b the linearised closure gap). The iterates converge linearly at a rate of
+    the order of the angle errors (1e-3 or less): a change below closed_change (1e-10) leaves
+    them ~1e-13 from the minimum, within the Newton tolerance. Where the angles end farther
+    than closed_reach from est (no closed polygon nearby) est is returned."""
+    G, N = s.shape
+    a = (N - 2) * PI - est.sum(1)                   # angle-sum constraint: 1 . Delta = a
+    base = est + (a / N)[:, None]
+    psi = base
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(iterations):
+            heading = np.zeros((G, N))
+            np.cumsum(PI - psi[:, 1:], 1, out=heading[:, 1:])
+            V = np.zeros((G, N + 1), complex)
+            np.cumsum(s * np.exp(1j * heading), 1, out=V[:, 1:])      # V_0 = 0 .. V_N
+            w = -1j * (V[:, N:] - V[:, :N])
+            w[:, 0] = 0.0                                             # Psi_0 turns nothing
+            # linearised closure: sum w_k Delta_k = -V_N + sum w_k (Psi - est)_k
+            w_mean = w.mean(1)
+            b = (w * (psi - est)).sum(1) - V[:, N] - w_mean * a
+            w -= w_mean[:, None]
+            S1, S2 = (w * w.conj()).real.sum(1), (w * w).sum(1)
+            mu = 2.0 * (S1 * b - S2 * b.conj()) / (S1 * S1 - (S2 * S2.conj()).real)
+            new = base + (w.conj() * mu[:, None]).real
+            change = np.abs(new - psi).max()
+            psi = new
+            if not change > tol.closed_change:
+                break
+        keep = np.isfinite(psi).all(1) & (np.abs(psi - est).max(1) < tol.closed_reach)
+    return np.where(keep[:, None], psi, est)
+
+
+# row states of `_FanNewton`
+_RUNNING, _CONVERGED, _STUCK, _MAX_ITER, _NO_START, _STOPPED = range(6)
+
+
+def _newton_direction_2x2(h00, h01, h11, g, floor):
+    """`_FanNewton._newton_directions` for n = 2: the eigenvalues mid +- rad of the Hessian
+    [[h00, h01], [h01, h11]] with the eigenvectors (c, s) and (-s, c), c = cos phi, s = sin phi,
+    tan 2 phi = 2 h01 / (h00 - h11); g (2, k)."""
+    mid, rad = 0.5 * (h00 + h11), np.hypot(0.5 * (h00 - h11), h01)
+    scale = floor * np.maximum(np.abs(mid) + rad, 1.0)
+    phi = 0.5 * np.arctan2(h01, 0.5 * (h00 - h11))
+    c, s = np.cos(phi), np.sin(phi)
+    wp = (c * g[0] + s * g[1]) / np.maximum(np.abs(mid + rad), scale)
+    wm = (c * g[1] - s * g[0]) / np.maximum(np.abs(mid - rad), scale)
+    return np.array([s * wm - c * wp, -s * wp - c * wm])
+
+
+class _FanNewton:
+    """Newton's method (eq. 23) on F_ang (eq. 22) for R fans at once, one phase at a time.
+
+    The Hessian is modified to |eigenvalues| (floored) so that every step descends, and a
+    backtracking (Armijo) line search also keeps the last triangle feasible. `step` does one
+    phase for all running rows: new Newton directions where a step was taken, else one
+    `_fan_eval` call for the trial points of every running row: the full step where the
+    direction is new, `line_search_batch` lengths t, t/2, t/4, ... at once where the full step
+    failed (the longest that passes is the step the halving one length at a time would take).
+    A row has converged when its Newton step is within `tolerance`, or when the next one will
+    be (two full Newton steps in a row shrinking at least linearly: next <= step^2 / previous
+    step); that last step is taken with psi to first order (exact to O(step^2)). The caller
+    may `stop` rows whose answer it no longer needs (`_solve_labelled`).
+
+    Inputs are (R, N) like `solve_fans`; inside, rows are the last axis (see `_fan_jets`).
+    """
+
+    def __init__(self, s, delta, target, *, max_iterations: int, tolerance: float, tol: Tolerances,
+                 psi_start=None):
+        s = np.asarray(s, float)
+        R, N = s.shape
+        self.max_iterations, self.tolerance, self.tol = max_iterations, tolerance, tol
+        self.s = np.ascontiguousarray(s.T)
+        self.d = np.ascontiguousarray((delta - target).T)
+        self.theta = np.ascontiguousarray(fan_initial(s, delta, target, psi_start).T)   # (n, R)
+        self.F, self.g, self.H, self.psi, self.gpsi, feasible = _fan_eval(self.theta, self.s, self.d)
+        self.direction = np.zeros_like(self.theta)
+        self.size = np.zeros(R)                 # max |direction|
+        self.slope = np.zeros(R)                # g . direction
+        self.last_step = np.zeros(R)            # size of the last full Newton step taken (0: none)
+        self.halvings = np.zeros(R, int)        # of the current direction
+        self.iterations = np.zeros(R, int)
+        self.status = np.where(feasible, _RUNNING, _NO_START)
+        self.new_direction = feasible.copy()    # running rows that have taken a step
+
+    _STATE = ("s", "d", "theta", "F", "g", "H", "psi", "gpsi", "direction", "size", "slope",
+              "last_step", "halvings", "iterations", "status", "new_direction")
+
+    def extend(self, s, delta, target, psi_start=None) -> np.ndarray:
+        """Append rows (R', N) (as in the constructor); returns their indices."""
+        more = _FanNewton(s, delta, target, max_iterations=self.max_iterations,
+                          tolerance=self.tolerance, tol=self.tol, psi_start=psi_start)
+        R = len(self.status)
+        for name in self._STATE:
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(more, name)], axis=-1))
+        return np.arange(R, len(self.status))
+
+    @property
+    def running(self) -> np.ndarray:
+        return np.flatnonzero(self.status == _RUNNING)
+
+    def stop(self, rows):
+        rows = rows[self.status[rows] == _RUNNING]
+        self.status[rows] = _STOPPED
+        self.new_direction[rows] = False
+
+    def step(self) -> np.ndarray:
+        """One phase; returns the rows that finished in it."""
+        new = np.flatnonzero(self.new_direction)
+        return self._directions(new) if len(new) else self._line_search()
+
+    def _newton_directions(self, rows):
+        """-H~^-1 g (n, k) with H~ = Q |Lambda| Q^T, the eigenvalues floored relative to the
+        largest (hessian_floor); 1 x 1 and 2 x 2 in closed form, larger by LAPACK."""
+        g, H = self.g[:, rows], self.H[:, :, rows]
+        n = len(g)
+        if n == 1:
+            lam = np.abs(H[0, 0])
+            return -g / np.maximum(lam, self.tol.hessian_floor * np.maximum(lam, 1.0))
+        if n == 2:
+            return _newton_direction_2x2(H[0, 0], H[0, 1], H[1, 1], g, self.tol.hessian_floor)
+        lam, Q = np.linalg.eigh(np.moveaxis(H, -1, 0))
+        scale = np.maximum(np.abs(lam).max(-1, keepdims=True), 1.0)
+        lam = np.maximum(np.abs(lam), self.tol.hessian_floor * scale)
+        return -np.einsum("pij,pj->pi", Q, np.einsum("pji,pj->pi", Q, g.T) / lam).T
+
+    def _directions(self, new):
+        step = self._newton_directions(new)
+        size = np.abs(step).max(0)
+        self.new_direction[new] = False
+        last = (size <= self.tolerance) | (size * size <= self.tolerance * self.last_step[new])
+        done = new[last]
+        if len(done):                                       # converged: take the last step
+            d = step[:, last]
+            self.theta[:, done] += d
+            self.psi[:, done] += np.einsum("kir,ir->kr", self.gpsi[:, :, done], d)
+            r = self.psi[:, done] + self.d[:, done]
+            self.F[done] = (r * r).sum(0)
+            self.iterations[done] += 1
+            self.status[done] = _CONVERGED
+            new, step, size = new[~last], step[:, ~last], size[~last]
+        self.direction[:, new] = step
+        self.size[new] = size
+        self.slope[new] = (self.g[:, new] * step).sum(0)
+        self.halvings[new] = 0
+        return done
+
+    def _line_search(self):
+        """Trial points for the running rows; the first that passes Armijo (with slack for
+        round-off in F) and feasibility is taken. Returns the rows that finished."""
+        tol, K = self.tol, self.tol.line_search_batch
+        run = self.running
+        h = self.halvings[run]
+        if not h.any():                                     # full steps only, the usual case
+            owner, one, many, t = run, run, run[:0], 1.0
+            if len(run) == len(self.halvings):              # every row: views, no gathers
+                owner = slice(None)
+        else:
+            one, many = run[h == 0], run[h > 0]
+            owner = np.concatenate([one, np.repeat(many, K)])
+            j = np.concatenate([np.zeros(len(one), int), np.tile(np.arange(K), len(many))])
+            t = 0.5 ** (self.halvings[owner] + j)
+        theta = self.theta[:, owner] + t * self.direction[:, owner]
+        F, g, H, psi, gpsi, feasible = _fan_eval(theta, self.s[:, owner], self.d[:, owner])
+        F0 = self.F[owner]
+        ok = feasible & (F <= F0 + tol.armijo * t * self.slope[owner] + tol.roundoff * F0 + 1e-300)
+        if len(many):
+            ok &= self.halvings[owner] + j < tol.line_search_steps
+            ok_many = ok[len(one):].reshape(len(many), K)
+            passed = np.concatenate([ok[:len(one)], ok_many.any(1)])
+            trial = np.concatenate([np.arange(len(one)), len(one) + K * np.arange(len(many)) + ok_many.argmax(1)])
+            tried = np.concatenate([one, many])
+            t = t[trial]
+        else:
+            passed, trial, tried = ok, np.arange(len(one)), one
+        if passed.all() and not len(many):                  # every trial column, in row order
+            rows, trial = one, slice(None)
+        else:
+            rows, trial = tried[passed], trial[passed]
+        if len(many):
+            t = t[passed]
+        self.theta[:, rows], self.F[rows], self.g[:, rows], self.H[:, :, rows] = (
+            theta[:, trial], F[trial], g[:, trial], H[:, :, trial])
+        self.psi[:, rows], self.gpsi[:, :, rows] = psi[:, trial], gpsi[:, :, trial]
+        self.iterations[rows] += 1
+        moved = t * self.size[rows]
+        self.last_step[rows] = np.where(t == 1.0, moved, 0.0) if len(many) else moved
+        done = moved <= self.tolerance                      # a short step after halvings
+        out = ~done & (self.iterations[rows] >= self.max_iterations)
+        self.status[rows[done]] = _CONVERGED
+        self.status[rows[out]] = _MAX_ITER
+        self.new_direction[rows[~(done | out)]] = True
+        finished = rows[done | out]
+        if len(rows) == len(tried):
+            return finished
+        failed = tried[~passed]
+        self.halvings[failed] += np.where(self.halvings[failed] == 0, 1, K)
+        stuck = failed[self.halvings[failed] >= tol.line_search_steps]
+        self.iterations[stuck] += 1
+        self.status[stuck] = _STUCK
+        return np.concatenate([finished, stuck])
+
+    def run(self):
+        while len(self.running):
+            self.step()
+        return self
+
+    def reasons(self, rows) -> list[str | None]:
+        text = {_NO_START: "no feasible start: the side lengths admit no polygon of the fan",
+                _STUCK: "line search failed (no descent direction)",
+                _STOPPED: "not needed (stopped)"}
+        out: list[str | None] = []
+        for k in rows:
+            st = self.status[k]
+            if st == _CONVERGED:
+                out.append(None)
+            elif st in text:
+                out.append(text[st])
+            else:
+                out.append(f"Newton did not converge in {self.max_iterations} iterations "
+                           f"(|grad| = {np.abs(self.g[:, k]).max():.3g})")
+        return out
 
 
 def solve_fans(s, delta, target, *, max_iterations: int = 30, tolerance: float = 1e-12,
                tol: Tolerances = TOL):
-    """Minimise F_ang over theta (P, N - 3) for P patches with the same N >= 5 (eqs. 13-23).
-
-    Newton with the Hessian modified to |eigenvalues| (floored) so every step descends, and a
-    vectorised backtracking (Armijo) line search that also keeps the last triangle feasible.
-    Returns (theta, psi (P, N), iterations (P,), converged (P,), reasons).
-    """
-    s = np.asarray(s, float)
-    P, N = s.shape
-    theta = fan_initial(s, delta, target)
-    F, g, H, feas = fan_f_ang(theta, s, delta, target)
-    active = feas.copy()
-    done = np.zeros(P, bool)
-    stuck = np.zeros(P, bool)
-    iters = np.zeros(P, int)
-    for _ in range(max_iterations):
-        if not active.any():
-            break
-        idx = np.flatnonzero(active)
-        lam, Q = np.linalg.eigh(H[idx])
-        scale = np.maximum(np.abs(lam).max(-1, keepdims=True), 1.0)
-        lam = np.maximum(np.abs(lam), tol.hessian_floor * scale)
-        step = -np.einsum("pij,pj->pi", Q, np.einsum("pji,pj->pi", Q, g[idx]) / lam)
-        slope = (g[idx] * step).sum(-1)
-        t = np.ones(len(idx))
-        accepted = np.zeros(len(idx), bool)
-        th_new = theta[idx].copy()
-        F_new, g_new, H_new = F[idx].copy(), g[idx].copy(), H[idx].copy()
-        for _ls in range(tol.line_search_steps):
-            todo = ~accepted
-            if not todo.any():
-                break
-            tr = theta[idx][todo] + t[todo, None] * step[todo]
-            Ft, gt, Ht, ft = fan_f_ang(tr, s[idx][todo], delta[idx][todo], target[idx][todo])
-            # Armijo, with slack for round-off in F once the decrease is below it
-            ok = ft & (Ft <= F[idx][todo] + tol.armijo * t[todo] * slope[todo]
-                       + tol.roundoff * F[idx][todo] + 1e-300)
-            w = np.flatnonzero(todo)[ok]
-            th_new[w], F_new[w], g_new[w], H_new[w] = tr[ok], Ft[ok], gt[ok], Ht[ok]
-            accepted[w] = True
-            t[todo & ~accepted] *= 0.5
-        moved = np.abs(th_new - theta[idx]).max(-1)
-        theta[idx], F[idx], g[idx], H[idx] = th_new, F_new, g_new, H_new
-        iters[idx] += 1
-        fin = accepted & (moved <= tolerance)
-        stuck_now = ~accepted
-        # a full step below tolerance, or no descent possible any more (round-off floor)
-        small = np.abs(step).max(-1) <= tolerance
-        done[idx[fin | (stuck_now & small)]] = True
-        stuck[idx[stuck_now & ~small]] = True
-        active[idx[fin | stuck_now]] = False
-    psi, _, _, feas_end = fan_angles(theta, s)
-    reasons: list[str | None] = [None] * P
-    converged = np.zeros(P, bool)
-    for k in range(P):
-        if not feas[k]:
-            reasons[k] = "no feasible start: the side lengths admit no polygon of the fan"
-        elif stuck[k]:
-            reasons[k] = "line search failed (no descent direction)"
-        elif not done[k]:
-            reasons[k] = f"Newton did not converge in {max_iterations} iterations (|grad| = {np.abs(g[k]).max():.3g})"
-        elif not feas_end[k]:
-            reasons[k] = "solution left the feasible set"
-        else:
-            converged[k] = True
-    return theta, psi, iters, converged, reasons
+    """Minimise F_ang over theta (P, N - 3) for P patches with the same N >= 5 (eqs. 13-23),
+    all at once (`_FanNewton`). Returns (theta, psi (P, N), iterations (P,), converged (P,),
+    reasons)."""
+    newton = _FanNewton(s, delta, target, max_iterations=max_iterations, tolerance=tolerance, tol=tol).run()
+    rows = np.arange(len(newton.status))
+    return (newton.theta.T.copy(), newton.psi.T.copy(), newton.iterations.copy(),
+            newton.status == _CONVERGED, newton.reasons(rows))
 
 
 # ---------------------------------------------------------------- three-sided (4.2)
@@ -617,30 +920,36 @@ def triangle_oriented(s, delta, target, seg=None):
     outline encloses a positive area (if any does).
     """
     A, ok = triangle_angles(s)
-    cands = np.stack([A] + [-A + TWO_PI * np.eye(3)[j] for j in range(3)], 0)    # (4, P, 3)
-    F = ((cands + delta - target) ** 2).sum(-1)                                  # (4, P)
+    cands = np.concatenate([A[None], TWO_PI * np.eye(3)[:, None, :] - A[None]])  # (4, P, 3)
+    F = ((cands + (delta - target)) ** 2).sum(-1)                                # (4, P)
     if seg is not None:
-        area = np.stack([_shoelace(polygon_from_angles(c, s)[0]) for c in cands], 0) + seg.sum(-1)
-        F = np.where((area > 0) | ~(area > 0).any(0), F, np.inf)
-    pick = np.argmin(F, 0)
-    return cands[pick, np.arange(len(s))], ok
+        area = _polygon(cands.reshape(-1, 3), np.tile(s, (4, 1)))[2].reshape(4, -1) + seg.sum(-1)
+        ccw = area > 0
+        F = np.where(ccw | ~ccw.any(0), F, np.inf)
+    return cands[np.argmin(F, 0), np.arange(len(s))], ok
 
 
 # ---------------------------------------------------------------- polygons and outlines
 
+def _polygon(psi, s):
+    """Polygons with interior angles psi and sides s (P, N): corners (P, N) as complex numbers
+    (V0 at the origin, V0V1 along +x, counter-clockwise), the closure error |V_N - V_0| (P,)
+    and the signed area (P,) of the corners (shoelace; V0 = 0 drops its two terms)."""
+    P, N = psi.shape
+    heading = np.zeros((P, N))
+    np.cumsum(PI - psi[:, 1:], 1, out=heading[:, 1:])
+    pts = np.cumsum(s * np.exp(1j * heading), 1)            # V_1 .. V_N
+    V = np.zeros((P, N), complex)
+    V[:, 1:] = pts[:, :-1]
+    area = 0.5 * (V[:, 1:-1].conj() * V[:, 2:]).imag.sum(1)
+    return V, np.abs(pts[:, -1]), area
+
+
 def polygon_from_angles(psi, s):
     """Corners (P, N, 2) of polygons with interior angles psi and sides s (P, N): V0 at the
     origin, V0V1 along +x, counter-clockwise. Also the closure error |V_N - V_0| (P,)."""
-    turn = PI - psi[:, 1:]
-    heading = np.concatenate([np.zeros((psi.shape[0], 1)), np.cumsum(turn, 1)], 1)
-    steps = s[..., None] * np.stack([np.cos(heading), np.sin(heading)], -1)
-    pts = np.concatenate([np.zeros((psi.shape[0], 1, 2)), np.cumsum(steps, 1)], 1)
-    return pts[:, :-1], np.linalg.norm(pts[:, -1], axis=1)
-
-
-def _shoelace(V):
-    x, y = V[..., 0], V[..., 1]
-    return 0.5 * (x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y).sum(-1)
+    V, gap, _ = _polygon(np.asarray(psi, float), np.asarray(s, float))
+    return V.view(np.float64).reshape(*V.shape, 2), gap
 
 
 # ---------------------------------------------------------------- vertex labelling
@@ -668,42 +977,204 @@ def _labellings(s, est, tol: Tolerances = TOL):
     return np.argsort(-score, axis=1, kind="stable")
 
 
-def _solve_rolled(solver, roll, mirror, s, dlt, tgt, *, max_iterations, tolerance, tol):
-    """One solve of G polygons, corner (j + roll) mod N taken as V_j; psi (G, N) back in the
-    patches' corner order, iterations, convergence, reasons and F_ang (G,).
-
-    mirror: solve for the mirror image of the chord polygon (`_solve_labelled`): the solver
-    sees the angles A = -Psi (mod 2 pi) of a counter-clockwise polygon (deltas and targets
-    negated), and Psi = -A + 2 pi n_k comes back, n_k the whole turns that bring each corner
-    closest to its target.
-    """
-    G, N = s.shape
-    est = tgt - dlt
-    if mirror:
-        dlt_s = -dlt
-        tgt_s = np.mod(-est, TWO_PI) + dlt_s
-    else:
-        dlt_s, tgt_s = dlt, tgt
+def _attempt_problems(s, dlt, tgt, poly, roll, mirror):
+    """What the solvers see for attempts on polygons poly (R,): corner (j + roll) mod N taken as
+    V_j, and, where mirror (R,) is set, the mirror image of the chord polygon (`_solve_labelled`):
+    the solver sees the angles A = -Psi (mod 2 pi) of a counter-clockwise polygon (deltas and
+    targets negated). Returns the sides, deltas and targets (R, N) and the gather (R, N)."""
+    N = s.shape[1]
     gather = (np.arange(N)[None, :] + roll[:, None]) % N
-    rows = np.arange(G)[:, None]
-    s_r, d_r, t_r = s[rows, gather], dlt_s[rows, gather], tgt_s[rows, gather]
-    if solver == "quad":
-        _, psi_r, it, ok, rs = solve_quads(s_r[:, 0], s_r[:, 1], s_r[:, 2], s_r[:, 3], d_r, t_r,
-                                           max_iterations=max_iterations, tolerance=tolerance, tol=tol)
-    else:
-        _, psi_r, it, ok, rs = solve_fans(s_r, d_r, t_r, max_iterations=max_iterations,
-                                          tolerance=tolerance, tol=tol)
+    at = (poly[:, None], gather)
+    d, t = dlt[at], tgt[at]
+    if not mirror.any():
+        return s[at], d, t, gather
+    m = mirror[:, None]
+    return s[at], np.where(m, -d, d), np.where(m, np.mod(d - t, TWO_PI) - d, t), gather
+
+
+def _attempt_angles(psi_r, gather, mirror, est):
+    """psi (R, N) back in the patches' corner order from the solvers' psi_r of
+    `_attempt_problems`; a mirror image comes back as Psi = -A + 2 pi n_k, n_k the whole turns
+    that bring each corner closest to its estimate est (R, N)."""
     psi = np.empty_like(psi_r)
-    psi[rows, gather] = psi_r
-    if mirror:
-        with np.errstate(invalid="ignore"):
-            psi = -psi + TWO_PI * np.round((est + psi) / TWO_PI)
-    return psi, it, ok, rs, ((psi + dlt - tgt) ** 2).sum(-1)
+    psi[np.arange(len(psi))[:, None], gather] = psi_r
+    if not mirror.any():
+        return psi
+    with np.errstate(invalid="ignore"):
+        return np.where(mirror[:, None], -psi + TWO_PI * np.round((est + psi) / TWO_PI), psi)
+
+
+class _Attempts:
+    """Results of up to A attempts (labelling, mirror image, solver) for G polygons with N
+    corners, and the choice among them (`_solve_labelled`). Attempts before `extra` (the closed
+    start) are candidates, and settle a polygon at the bound of F_ang, but do not count as
+    finding a minimum twice (they share a labelling with a later attempt). Attempts flagged in
+    `mirrored` (A,) need not be done for a polygon to settle in plan order (`settled`)."""
+
+    def __init__(self, s, dlt, tgt, seg, A: int, tol: Tolerances, extra: int = 0, mirrored=None):
+        G, N = s.shape
+        self.extra = extra
+        self.may_run = np.zeros(A, bool) if mirrored is None else np.asarray(mirrored, bool)
+        self.s, self.dlt, self.tgt, self.seg, self.tol = s, dlt, tgt, seg, tol
+        self.F = np.full((G, A), np.inf)
+        self.good = np.zeros((G, A), bool)       # converged, outline counter-clockwise
+        self.psi = np.full((G, A, N), np.nan)
+        self.corners = np.full((G, A, N), np.nan + 0j)
+        self.gap = np.full((G, A), np.nan)
+        self.iterations = np.zeros((G, A), int)
+        self.done = np.zeros((G, A), bool)       # recorded: converged or not
+        self.reason: dict[tuple[int, int], str] = {}
+        self.floor = _optimal_floor(tgt - dlt, tol)
+        # every solution has the angle sum (N - 2) pi + 2 pi k (mirror images: k != 0 possible),
+        # so F_ang >= (2 pi - |excess|)^2 / N for k != 0: where the bound of F_ang is below
+        # that, a solution at the bound is the best there is
+        excess = np.abs((tgt - dlt).sum(1) - (N - 2) * PI)
+        self.floor_safe = (excess < PI) & (self.floor < (TWO_PI - excess) ** 2 / N)
+
+    def record(self, poly, att, psi, iterations, ok, reasons):
+        """Attempts att (R,) of polygons poly (R,) ended with angles psi (R, N) (patch order)."""
+        good, F, V, gap = _judge(psi, self.s[poly], self.dlt[poly], self.tgt[poly], self.seg[poly], ok)
+        self.F[poly, att], self.good[poly, att], self.corners[poly, att], self.gap[poly, att] = F, good, V, gap
+        self.psi[poly, att], self.iterations[poly, att] = psi, iterations
+        self.done[poly, att] = True
+        for k in np.flatnonzero(~good):
+            self.reason[poly[k], att[k]] = reasons[k] or _INSIDE_OUT
+
+    def _best(self, poly):
+        F = np.where(self.good[poly], self.F[poly], np.inf)
+        m = F.min(1)
+        near = F <= (m + self.tol.same_minimum * m + 1e-24)[:, None]     # the same minimum
+        return m, near
+
+    def settled(self, poly) -> np.ndarray:
+        """Which polygons of poly have their answer: where trying the attempts one after another
+        (plan order) would have stopped, every attempt up to there being done (mirror images
+        aside, which may still run): at a solution within (1 + optimal_slack) of the lower bound
+        of F_ang, or once the best minimum so far has been reached twice (extra attempts aside).
+        A solution at the bound settles at once, in any order, where the bound is also below
+        anything of another angle sum (`floor_safe`)."""
+        done, good = self.done[poly] | self.may_run, self.good[poly]
+        F = np.where(good, self.F[poly], np.inf)
+        best = np.minimum.accumulate(F, 1)                          # (g, k): best of 0..k
+        j = np.arange(F.shape[1])
+        limit = best + self.tol.same_minimum * best + 1e-24         # the same minimum as that
+        hits = ((F[:, None, :] <= limit[:, :, None]) & (j[None, :] <= j[:, None])[None]
+                & (j >= self.extra)[None, None]).sum(-1)            # (g, k): of 0..k
+        floor = self.floor[poly]
+        stop = np.isfinite(best) & ((best <= floor[:, None]) | (hits >= 2))
+        in_order = (stop & np.logical_and.accumulate(done, 1)).any(1)
+        return in_order | (self.floor_safe[poly] & (best[:, -1] <= floor))
+
+    def choice(self):
+        """`_solve_labelled`'s result: per polygon the attempt with the smallest F_ang among the
+        good ones (ties: the first in plan order), else attempt 0."""
+        G = len(self.s)
+        rows = np.arange(G)
+        m, near = self._best(rows)
+        ok = np.isfinite(m)
+        pick = np.where(ok, near.argmax(1), 0)
+        reasons = [None if ok[k] else self.reason.get((k, 0)) for k in range(G)]
+        return (self.psi[rows, pick], self.corners[rows, pick], self.gap[rows, pick],
+                self.iterations[rows, pick], ok, reasons)
+
+
+_INSIDE_OUT = "the unfolded outline runs clockwise (inside out)"
+
+
+def _optimal_floor(est, tol: Tolerances):
+    """F_ang below which a solution is optimal (`_solve_labelled`): Gauss-Bonnet makes the angle
+    errors of every closed polygon add up to the same excess, so F_ang >= excess^2 / N."""
+    N = est.shape[1]
+    excess = est.sum(1) - (N - 2) * PI
+    return excess * excess / N * (1.0 + tol.optimal_slack) + N * tol.optimal_floor ** 2
+
+
+def _judge(psi, s, dlt, tgt, seg, ok):
+    """A solution counts (good) when the solver converged and its curved outline (chord polygon
+    plus the signed segments seg) encloses a positive area. Returns good, F_ang, the corners
+    (complex) and the closure gap."""
+    with np.errstate(invalid="ignore"):
+        V, gap, area = _polygon(psi, s)
+        r = psi + dlt - tgt
+        return ok & (area + seg.sum(1) > 0), (r * r).sum(1), V, gap
+
+
+def _fan_attempt_rows(s, dlt, tgt, poly, plan, first):
+    """The (attempt, polygon) rows of the plan entries first, first + 1, ... for the polygons
+    poly: the problems as `_FanNewton` takes them (sides, deltas, targets, start angles) and,
+    per row, its polygon, attempt, gather and mirror flag."""
+    A, Gp = len(plan), len(poly)
+    rows_poly = np.tile(poly, A)
+    rows_att = np.repeat(first + np.arange(A), Gp)
+    roll = np.concatenate([r[poly] for r, _, _ in plan])
+    mirror = np.repeat(np.array([m for _, m, _ in plan]), Gp)
+    s_r, d_r, t_r, gather = _attempt_problems(s, dlt, tgt, rows_poly, roll, mirror)
+    start = t_r - d_r
+    for k, (_, _, angles) in enumerate(plan):
+        if angles is not None:
+            rows = slice(k * Gp, (k + 1) * Gp)
+            start[rows] = angles[poly[:, None], gather[rows]]
+    return (s_r, d_r, t_r, start), (rows_poly, rows_att, gather, mirror)
+
+
+def _solve_fan_attempts(attempts, poly, plan, first, *, s, dlt, tgt, lead=0, quick=None, **kw):
+    """Attempts first, first + 1, ... (plan: (roll (G,), mirror, start angles (G, N) in patch
+    order or None for the estimates) each) for the polygons poly, as one `_FanNewton` run over
+    every (attempt, polygon) row; a polygon's rows stop once it is settled
+    (`_Attempts.settled`). quick (G,) marks polygons expected to settle with the first lead
+    attempts: their other attempts join only if they are not settled after one pass."""
+    quick = np.zeros(len(s), bool) if quick is None else quick
+    later = poly[quick[poly]]
+    parts = [_fan_attempt_rows(s, dlt, tgt, poly, plan[:lead], first)] if lead else []
+    if len(poly) > len(later):
+        parts.append(_fan_attempt_rows(s, dlt, tgt, poly[~quick[poly]], plan[lead:], first + lead))
+    problem = [np.concatenate(x) for x in zip(*(part[0] for part in parts))]
+    rows = [np.concatenate(x) for x in zip(*(part[1] for part in parts))]   # polygon, attempt,
+    newton = _FanNewton(*problem[:3], psi_start=problem[3], **kw)            # gather, mirror
+    settled = np.zeros(len(s), bool)
+
+    def join(polys):
+        """The attempts after the lead ones, for polygons polys; returns their failed starts."""
+        problem, more = _fan_attempt_rows(s, dlt, tgt, polys, plan[lead:], first + lead)
+        new = newton.extend(*problem[:3], psi_start=problem[3])
+        rows[:] = [np.concatenate([x, y]) for x, y in zip(rows, more)]
+        return new[newton.status[new] == _NO_START]
+
+    done = np.flatnonzero(newton.status == _NO_START)
+    passes = 0
+    while True:
+        if len(done):
+            p = rows[0][done]
+            psi = _attempt_angles(newton.psi[:, done].T, rows[2][done], rows[3][done], tgt[p] - dlt[p])
+            attempts.record(p, rows[1][done], psi, newton.iterations[done],
+                            newton.status[done] == _CONVERGED, newton.reasons(done))
+            changed = np.unique(p)
+            settled[changed] = attempts.settled(changed)
+            newton.stop(np.flatnonzero(settled[rows[0]]))
+        if passes == 1 and len(later):
+            later, rest = later[:0], later[~settled[later]]
+            if len(rest):
+                done = join(rest)
+                continue
+        if not len(newton.running):
+            return
+        done = newton.step()
+        passes += 1
+
+
+def _solve_quad_attempt(s, dlt, tgt, poly, roll, mirror, **kw):
+    """One labelling (roll (R,)) of the quads poly (R,) by the formulas of 4.1, as given or
+    mirrored: psi (R, 4) in patch order, iterations, convergence, reasons."""
+    flag = np.full(len(poly), mirror)
+    s_r, d_r, t_r, gather = _attempt_problems(s, dlt, tgt, poly, roll, flag)
+    _, psi_r, it, ok, rs = solve_quads(s_r[:, 0], s_r[:, 1], s_r[:, 2], s_r[:, 3], d_r, t_r, **kw)
+    return _attempt_angles(psi_r, gather, flag, tgt[poly] - dlt[poly]), it, ok, rs, gather
 
 
 def _solve_labelled(s, dlt, tgt, seg, *, max_iterations, tolerance, tol):
     """Angles psi (G, N) in the patches' own corner order for G polygons with N >= 4, with
-    iterations (G,), convergence (G,) and reasons.
+    the polygons' corners (G, N) (complex), closure gaps, iterations (G,), convergence (G,) and
+    reasons.
 
     Quads: the formulas of 4.1 (convex triangles on the diagonal V1 V3) in the best labelling
     (`_labellings`). They describe counter-clockwise chord polygons whose angles are all
@@ -717,64 +1188,59 @@ def _solve_labelled(s, dlt, tgt, seg, *, max_iterations, tolerance, tol):
     Fans (N >= 5): F_ang may have several local minima (concave polygons, thin sides), and
     which one Newton reaches depends on the labelling, so fans go through the labellings, as
     given and mirrored, too.
-    A polygon is settled, and tried no further, by a solution within (1 + optimal_slack) of the
+    Fans begin with an extra attempt: the best labelling whose fan passes through the closed
+    polygon nearest to the estimates (`_closed_start`, `_fan_through`), which is usually
+    converged from the start.
+    All fan attempts of all polygons are solved together, one Newton pass for all of them at a
+    time (`_solve_fan_attempts`). A polygon is settled, and its remaining attempts stopped,
+    where trying them one after another in plan order would have stopped, every attempt up to
+    there being done (`_Attempts.settled`): at a solution within (1 + optimal_slack) of the
     lower bound excess^2 / N of F_ang (Gauss-Bonnet: the errors of every closed polygon of the
-    patch add up to the same excess), or once two solves have reached the same minimum. A
+    patch add up to the same excess), or once two attempts have reached the same best minimum.
+    Two exceptions keep the batch short: fans' mirror images (slow, and rarely the answer) may
+    still be running then, and a solution at the bound settles at once where nothing with
+    another angle sum can beat it. Where the closed start is at that bound already, its attempt
+    runs alone for one pass and the others join only if it has not settled the polygon. A
     solution counts only if its curved outline (chord polygon plus the signed segments seg
     (G, N) between edges and chords) encloses a positive area, i.e. runs counter-clockwise like
-    the patch; of those the one with the smallest F_ang is kept (ties: the first found). When
-    none converges, the first attempt's result and reason stand.
+    the patch; of those the one with the smallest F_ang among the attempts done is kept (ties:
+    the first in plan order). When none converges, the first attempt's result and reason stand.
     """
     G, N = s.shape
     est = tgt - dlt
-    order = _labellings(s, est, tol)
-    order_m = _labellings(s, np.mod(-est, TWO_PI), tol)
     kw = dict(max_iterations=max_iterations, tolerance=tolerance, tol=tol)
-    psi = np.full((G, N), np.nan)
-    it = np.zeros(G, int)
-    ok = np.zeros(G, bool)
-    best = np.full(G, np.inf)
-    rs: list[str | None] = [None] * G
-    hits = np.zeros(G, int)      # converged solves that reached the best F_ang so far
-
-    def attempt(rows, solver, roll, mirror, first=False):
-        p_r, it_r, ok_r, rs_r, F_r = _solve_rolled(solver, roll, mirror, s[rows], dlt[rows], tgt[rows], **kw)
-        with np.errstate(invalid="ignore"):
-            inside_out = ~(_shoelace(polygon_from_angles(p_r, s[rows])[0]) + seg[rows].sum(1) > 0)
-        rs_r = [r if (r or not bad) else "the unfolded outline runs clockwise (inside out)"
-                for r, bad in zip(rs_r, inside_out)]
-        ok_r = ok_r & ~inside_out
-        same = ok_r & ok[rows] & (np.abs(F_r - best[rows]) <= tol.same_minimum * best[rows] + 1e-24)
-        hits[rows[same]] += 1
-        better = ok_r & (~ok[rows] | (F_r < best[rows])) & ~same
-        hits[rows[better]] = 1
-        take = better | (first & ~ok_r)
-        psi[rows[take]] = p_r[take]
-        it[rows[take]] = it_r[take]          # the iterations of the solution kept
-        best[rows[better]] = F_r[better]
-        for j in np.flatnonzero(take):
-            rs[rows[j]] = rs_r[j]
-        ok[rows] |= ok_r
-
-    # settled: close to the lower bound of F_ang, or the same minimum found twice (docstring)
-    excess = est.sum(1) - (N - 2) * PI
-    floor = excess * excess / N * (1.0 + tol.optimal_slack) + N * tol.optimal_floor ** 2
     everyone = np.arange(G)
+    order = _labellings(s, est, tol)
     if N == 4:
-        attempt(everyone, "quad", order[:, 0], False, first=True)
-        e0 = est[everyone[:, None], (np.arange(4)[None, :] + order[:, :1]) % 4]   # as labelled
+        psi, it, ok, rs, gather = _solve_quad_attempt(s, dlt, tgt, everyone, order[:, 0], False, **kw)
+        good, F, V, gap = _judge(psi, s, dlt, tgt, seg, ok)
+        # retried: quads whose estimated angles the formulas of 4.1 cannot represent, failures
+        e0 = est[everyone[:, None], gather]                                  # as labelled
         outside = (e0 <= 0).any(1) | (e0[:, [0, 2, 3]] >= PI).any(1)
-        rows = np.flatnonzero(outside | ~ok)
-    else:
-        rows = everyone
-    fans = [item for r in range(N) for item in (("fan", order[:, r], False), ("fan", order_m[:, r], True))]
-    plan = ([("quad", order_m[:, 0], True)] if N == 4 else []) + fans
-    for k, (solver, roll, mirror) in enumerate(plan):
-        rows = rows[~(ok[rows] & ((best[rows] <= floor[rows]) | (hits[rows] >= 2)))]
-        if not len(rows):
-            break
-        attempt(rows, solver, roll[rows], mirror, first=(N > 4 and k == 0))
-    return psi, it, ok, rs
+        retry = np.flatnonzero((outside | ~good) & ~(good & (F <= _optimal_floor(est, tol))))
+        if not len(retry):                          # the usual case: every quad is good
+            return psi, V, gap, it, good, rs
+    order_m = _labellings(s, np.mod(-est, TWO_PI), tol)
+    fans = [item for r in range(N) for item in ((order[:, r], False, None), (order_m[:, r], True, None))]
+    if N > 4:
+        # first the closed polygon nearest to the estimates, in the first labelling whose fan
+        # passes through it; where F_ang is at its bound there already, alone for one pass (it
+        # has usually converged by then and settles the polygon)
+        closed = _closed_start(s, est, tol)
+        roll, fits = _fan_through(s, closed, order, tol)
+        fans = [(roll, False, np.where(fits[:, None], closed, est))] + fans
+        attempts = _Attempts(s, dlt, tgt, seg, len(fans), tol, extra=1, mirrored=[m for _, m, _ in fans])
+        quick = fits & (((closed - est) ** 2).sum(1) <= attempts.floor)   # F_ang at its bound
+        _solve_fan_attempts(attempts, everyone, fans, 0, s=s, dlt=dlt, tgt=tgt, lead=1, quick=quick, **kw)
+        return attempts.choice()
+    attempts = _Attempts(s, dlt, tgt, seg, 2 + len(fans), tol)
+    attempts.record(everyone, np.zeros(G, int), psi, it, ok, rs)
+    psi, it, ok, rs, _ = _solve_quad_attempt(s, dlt, tgt, retry, order_m[retry, 0], True, **kw)
+    attempts.record(retry, np.ones(len(retry), int), psi, it, ok, rs)
+    retry = retry[~attempts.settled(retry)]
+    if len(retry):
+        _solve_fan_attempts(attempts, retry, fans, 2, s=s, dlt=dlt, tgt=tgt, **kw)
+    return attempts.choice()
 
 
 # ---------------------------------------------------------------- the stage
@@ -800,19 +1266,21 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     occ_edge = flat.rows(np.concatenate([p.edge_ids for p in patches]))
     occ_rev = np.concatenate([p.edge_reversed for p in patches])
     occ_start = np.concatenate([[0], np.cumsum(n_of)])
+    M = len(occ_edge)
     targets = np.concatenate([p.corner_targets for p in patches])
-    side = np.linalg.norm(flat.chord[occ_edge], axis=1)  # chord lengths, kept exactly
+    chord_c = flat.chord[occ_edge] @ np.array([1.0, 1j])     # chords as complex numbers
+    side = np.abs(chord_c)                                   # chord lengths, kept exactly
     dl = flat.deltas(occ_edge, occ_rev)              # (M, 2) at traversal start / end
     # delta at corner k = start of edge k + end of edge k-1 (same patch)
-    prev = np.arange(len(occ_edge)) - 1
+    prev = np.arange(M) - 1
     prev[occ_start[:-1]] = occ_start[1:] - 1
     corner_delta = dl[:, 0] + dl[prev, 1]
     # signed areas between each edge and its chord (positive outward for a forward edge, eq. 3)
     seg = np.where(occ_rev, -flat.segment_area[occ_edge], flat.segment_area[occ_edge])
 
     t_solve = time.perf_counter()
-    psi_occ = np.full(len(occ_edge), np.nan)
-    corners_occ = np.full((len(occ_edge), 2), np.nan)
+    psi_occ = np.full(M, np.nan)
+    corner_c = np.full(M, np.nan + 0j)                      # polygon corners, complex
     iters = np.zeros(P, int)
     conv = np.zeros(P, bool)
     reasons: list[str | None] = [None] * P
@@ -826,50 +1294,31 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
             continue
         if N == 3:
             psi, ok = triangle_oriented(s, dlt, tgt, seg[cols])
+            V, gap, _ = _polygon(psi, s)
             it = np.zeros(len(members), int)
             rs = [None if o else "chord lengths violate the triangle inequality" for o in ok]
         else:
-            psi, it, ok, rs = _solve_labelled(s, dlt, tgt, seg[cols], max_iterations=max_iterations,
-                                              tolerance=tolerance, tol=tol)
-        V, gap = polygon_from_angles(psi, s)
-        ok = np.array([r is None for r in rs]) & (gap <= tol.closure * s.sum(1))
+            psi, V, gap, it, ok, rs = _solve_labelled(s, dlt, tgt, seg[cols], max_iterations=max_iterations,
+                                                      tolerance=tolerance, tol=tol)
+        ok = ok & (gap <= tol.closure * s.sum(1))
         iters[members] = it
         conv[members] = ok
         for j in np.flatnonzero(~ok):
             reasons[members[j]] = rs[j] or f"polygon does not close (gap {gap[j]:.3g} mm)"
         psi_occ[cols] = psi
-        corners_occ[cols] = V
+        corner_c[cols] = V
     solve_ms = (time.perf_counter() - t_solve) * 1e3
 
-    # curved outlines: each edge rotated onto its polygon side (vectorised over all points)
-    nxt = np.arange(len(occ_edge)) + 1
-    nxt[occ_start[1:] - 1] = occ_start[:-1]
-    # complex arithmetic: one gather per point, rotation and translation as one multiply-add
-    corner_c = corners_occ[:, 0] + 1j * corners_occ[:, 1]
-    chord_c = flat.chord[occ_edge, 0] + 1j * flat.chord[occ_edge, 1]
-    chord_t = np.where(occ_rev, -chord_c, chord_c)          # chord in traversal direction
-    with np.errstate(invalid="ignore"):                     # NaN corners of failed patches
-        turn = (corner_c[nxt] - corner_c) / chord_t
-        turn /= np.abs(turn)                                 # |side| = |chord|: a pure rotation
-    m_all = flat.starts[occ_edge + 1] - flat.starts[occ_edge]
-    m_use = m_all - 1                                        # drop each edge's last point
-    offs = np.concatenate([[0], np.cumsum(m_use)])
-    owner = np.repeat(np.arange(len(occ_edge)), m_use)
-    local = np.arange(offs[-1]) - offs[owner]
-    base = flat.starts[occ_edge][owner]
-    src = np.where(occ_rev[owner], base + m_all[owner] - 1 - local, base + local)
-    pts_c = flat.points_complex[src]
-    shift = np.where(occ_rev, chord_c, 0.0)                  # reversed: start at the origin
-    placed_c = (pts_c - shift[owner]) * turn[owner] + corner_c[owner]
-    placed = np.stack([placed_c.real, placed_c.imag], -1)
+    placed, pt_start, edge_start = _place_outlines(flat, occ_edge, occ_rev, occ_start, chord_c, corner_c)
     # areas: polygon + signed segments
-    x, y = corners_occ[:, 0], corners_occ[:, 1]
-    tri = 0.5 * (x * y[nxt] - x[nxt] * y)
+    nxt = np.arange(1, M + 1)
+    nxt[occ_start[1:] - 1] = occ_start[:-1]
+    tri = 0.5 * (corner_c.conj() * corner_c[nxt]).imag
     area2d = np.add.reduceat(tri + seg, occ_start[:-1])
     omega = psi_occ + corner_delta
     err_deg = np.degrees(np.abs(omega - targets))
 
-    failures = tuple((patches[k].id, reasons[k]) for k in range(P) if not conv[k])
+    failures = tuple((patches[k].id, reasons[k]) for k in np.flatnonzero(~conv))
     if failures and on_failure == "raise":
         lines = "; ".join(f"patch {i}: {r}" for i, r in failures[:20])
         more = f" (and {len(failures) - 20} more)" if len(failures) > 20 else ""
@@ -886,12 +1335,48 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
         e_ave = e_max = e_area = e_area_abs = math.nan
     newton = n_of >= 4
     it_ave = float(iters[newton].mean()) if newton.any() else 0.0
-    pt_start = offs[occ_start]
-    edge_start = offs[:-1] - np.repeat(pt_start[:-1], n_of)
     return Quads(ids=np.array([p.id for p in patches]), sides=np.array([p.sides for p in patches]),
-                 corner_start=occ_start, corners=corners_occ, omega=omega, target=targets,
+                 corner_start=occ_start, corners=_as_xy(corner_c), omega=omega, target=targets,
                  angle_error_deg=err_deg, outline=placed, outline_start=pt_start, edge_start=edge_start,
                  area_2d=area2d, area_3d=a3, iterations=iters, converged=conv, reasons=tuple(reasons),
                  e_ang_ave_deg=e_ave, e_ang_max_deg=e_max, e_area_pct=e_area,
                  e_area_abs_pct=e_area_abs, time_ms=(time.perf_counter() - t_start) * 1e3,
                  solve_ms=solve_ms, newton_iterations_ave=it_ave, failures=failures)
+
+
+def _place_outlines(flat, occ_edge, occ_rev, occ_start, chord_c, corner_c):
+    """Curved outlines: every edge occurrence rotated onto its polygon side, without its last
+    point (complex arithmetic, one multiply-add per point). Returns the points (K, 2), each
+    patch's start in them (P + 1,) and each edge's start relative to its patch (M,)."""
+    M = len(occ_edge)
+    nxt = np.arange(1, M + 1)
+    nxt[occ_start[1:] - 1] = occ_start[:-1]
+    chord_t = np.where(occ_rev, -chord_c, chord_c)           # chord in traversal direction
+    with np.errstate(invalid="ignore"):                     # NaN corners of failed patches
+        turn = (corner_c[nxt] - corner_c) / chord_t
+        turn /= np.abs(turn)                                 # |side| = |chord|: a pure rotation
+    shift = np.where(occ_rev, chord_c, 0.0)                  # reversed: start at the origin
+    start = flat.starts[occ_edge]
+    m_all = flat.starts[occ_edge + 1] - start
+    m_use = m_all - 1                                        # drop each edge's last point
+    offs = np.concatenate([[0], np.cumsum(m_use)])
+    owner = np.repeat(np.arange(M), m_use)                   # edge occurrence of every point
+    # sample index of every outline point, as a running sum of +-1 steps: forward from the
+    # first sample, or back from the last; each occurrence jumps to its own first sample
+    first = np.where(occ_rev, start + m_all - 1, start)
+    way = np.where(occ_rev, -1, 1)
+    src = way[owner]
+    used = m_use > 0
+    first, last = first[used], (first + way * (m_use - 1))[used]
+    src[offs[:-1][used]] = first - np.concatenate([[0], last[:-1]])
+    placed = flat.points_complex[np.cumsum(src, out=src)]
+    placed *= turn[owner]
+    placed += (corner_c - shift * turn)[owner]
+    pt_start = offs[occ_start]
+    edge_start = offs[:-1] - np.repeat(pt_start[:-1], np.diff(occ_start))
+    return _as_xy(placed), pt_start, edge_start
+
+
+def _as_xy(z):
+    """(K, 2) float view of complex points z (K,)."""
+    return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)

@@ -20,9 +20,11 @@ from pipeline.patch_types import Edge, Patch, iso_grid_patches, unique_edges
 from pipeline.unfold import (
     fan_angles,
     fan_f_ang,
+    polygon_from_angles,
     quad_angles,
     quad_f_ang,
     solve_fans,
+    solve_quads,
     unfold,
 )
 
@@ -699,3 +701,168 @@ def test_fan_keeps_a_thin_side_out_of_its_last_triangle():
     assert q.converged, q.reason
     assert q.angle_error_deg == pytest.approx(np.full(5, math.degrees(excess) / 5), abs=1e-4)
     assert q.area_2d == pytest.approx(patch.area_3d_mm2, rel=1e-5)
+
+
+# ---------------------------------------------------------------- the fast solvers (batched attempts,
+# closed start, closed-form Newton steps): the same answers as the slow, one-at-a-time ways
+
+def _random_polygons(rng, P, N, jitter=0.12, radius=10.0):
+    """Convex-ish polygons (P, N, 2) around a circle, with their sides (P, N) and angles (P, N)."""
+    ang = np.linspace(0, 2 * np.pi, N, endpoint=False)[None] + rng.normal(0, jitter, (P, N))
+    V = np.stack([np.cos(ang), np.sin(ang)], -1) * radius * (1 + rng.normal(0, 0.1, (P, N, 1)))
+    s = np.linalg.norm(np.roll(V, -1, 1) - V, axis=2)
+    return V, s, np.stack([_interior_angles(V[k]) for k in range(P)])
+
+
+@pytest.mark.parametrize("N", [4, 5, 6, 7])
+def test_solve_fans_batch_equals_each_fan_alone(N):
+    """All fans of one N are solved in one Newton run (one evaluation per pass for every row);
+    each row's answer is the one it gets alone."""
+    rng = np.random.default_rng(10 + N)
+    P = 12
+    _, s, psi = _random_polygons(rng, P, N)
+    delta = rng.normal(0, 0.03, (P, N))
+    target = psi + delta + rng.normal(0, 0.02, (P, N))          # a curved patch's angle excess
+    th, ps, it, ok, rs = solve_fans(s, delta, target)
+    assert ok.all(), rs
+    for k in range(P):
+        th1, ps1, it1, ok1, _ = solve_fans(s[k:k + 1], delta[k:k + 1], target[k:k + 1])
+        assert ok1[0] and it1[0] == it[k]
+        assert np.allclose(th1[0], th[k], atol=1e-11) and np.allclose(ps1[0], ps[k], atol=1e-11)
+    # a true minimum: zero gradient, positive Hessian
+    F, g, H, feas = fan_f_ang(th, s, delta, target)
+    assert feas.all() and np.abs(g).max() < 1e-9
+    if N > 4:
+        assert (np.linalg.eigvalsh(H).min(-1) > 0).all()
+
+
+def test_unfold_batch_equals_each_patch_alone():
+    """Quads, pentagons (one with a notch, one with a 0.05 mm side), a hexagon and a quad whose
+    chords run clockwise, in one call and one by one: the same angles, corners and areas
+    (their labellings, mirror images and closed starts are solved as one batch per N)."""
+    rng = np.random.default_rng(3)
+    shapes = [(QUADS["convex"], None), (QUADS["concave_at_2"], None), (PENTAGONS["convex"], None),
+              (PENTAGONS["concave_at_1"], None), (PENTAGONS["theta_negative"], None),
+              (np.array([[0, 0], [10, -3], [22, 0], [25, 10], [12, 18], [-2, 9]], float), None),
+              (np.array([[0.0, 0.0], [27.8, 0.0], [60.4, 9.2], [35.9, 12.9], [-0.02, 0.05]]), None),
+              (np.array([[0, 0], [100, 0], [90, -3], [10, -3]], float), [60, 2, -1, 2])]
+    patches = []
+    for k, (V, bulges) in enumerate(shapes):
+        b = np.array(bulges, float) if bulges is not None else rng.normal(0, 0.5, len(V))
+        p, _ = _polygon_patch(PLANE, V, pid=k, bulges=b, start_id=100 * k)
+        t = np.clip(np.asarray(p.corner_targets) + rng.normal(0, 0.01, len(V)), 1e-3, 2 * np.pi - 1e-3)
+        patches.append(Patch(k, p.edges, t, p.area_3d_mm2))
+    flat = flatten_edges(PLANE, unique_edges(patches))
+    together = unfold(patches, flat, on_failure="report")
+    assert together.ok, together.failures
+    for k, p in enumerate(patches):
+        alone = unfold([p], flat).quads[0]
+        q = together.quads[k]
+        assert alone.converged and q.converged
+        assert np.allclose(alone.omega, q.omega, atol=1e-9), (k, alone.omega - q.omega)
+        assert np.allclose(alone.corners, q.corners, atol=1e-7)
+        assert alone.area_2d == pytest.approx(q.area_2d, rel=1e-10)
+
+
+def test_solve_quads_reaches_the_minimum_in_few_iterations():
+    """Near-rectangular quads (a principal net): the paper's start and Newton reach the minimum
+    of F_ang (zero F', positive F'') in at most five iterations, about three on average (the
+    models' quads take two to three); the answer is the minimiser a bounded scalar search finds."""
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(11)
+    P = 200
+    a, b, c, d = (rng.uniform(8, 12, P) for _ in range(4))
+    delta = rng.normal(0, 0.04, (P, 4))
+    target = np.pi / 2 + rng.normal(0, 0.02, (P, 4))
+    th, psi, it, ok, rs = solve_quads(a, b, c, d, delta, target)
+    assert ok.all(), [r for r in rs if r]
+    assert it.max() <= 5 and it.mean() <= 3.5
+    F, F1, F2 = quad_f_ang(th, a, b, c, d, delta, target)
+    assert np.abs(F1).max() < 1e-9 and (F2 > 0).all()
+    assert np.allclose(psi, quad_angles(th, a, b, c, d)[0], atol=1e-12)
+    def angle_at_v0(k, e):          # law of cosines in V0 V1 V3 for the diagonal e = |V1 V3|
+        return math.acos(np.clip((a[k] ** 2 + d[k] ** 2 - e * e) / (2 * a[k] * d[k]), -1, 1))
+
+    for k in range(0, P, 20):
+        e_lo = max(abs(a[k] - d[k]), abs(b[k] - c[k]))
+        e_hi = min(a[k] + d[k], b[k] + c[k])
+        row = (a[k:k + 1], b[k:k + 1], c[k:k + 1], d[k:k + 1], delta[k:k + 1], target[k:k + 1])
+        ref = minimize_scalar(lambda x: quad_f_ang(np.array([x]), *row)[0][0], method="bounded",
+                              bounds=(angle_at_v0(k, e_lo), angle_at_v0(k, e_hi)), options={"xatol": 1e-12}).x
+        assert th[k] == pytest.approx(ref, abs=1e-6)
+
+
+@pytest.mark.parametrize("N", [5, 6, 7])
+def test_closed_start_is_the_minimum_of_f_ang(N):
+    """The labelling-free start for fans (Gauss-Newton on the closure conditions) closes the
+    polygon and is the minimum Newton finds from the paper's start; from it Newton has
+    converged at once."""
+    from pipeline.unfold import _closed_start
+
+    rng = np.random.default_rng(20 + N)
+    P = 10
+    _, s, psi = _random_polygons(rng, P, N)
+    est = psi + rng.normal(0, 0.01, (P, N))                      # nearly closed estimates
+    closed = _closed_start(s, est)
+    assert np.abs(closed - est).max() < 0.1
+    _, gap = polygon_from_angles(closed, s)
+    assert gap.max() < 1e-9 * s.sum(1).min()
+    assert closed.sum(1) == pytest.approx(np.full(P, (N - 2) * np.pi), abs=1e-12)
+    zero = np.zeros((P, N))
+    th, ps, it, ok, rs = solve_fans(s, zero, est)                # Psi* = est, from the chain
+    assert ok.all(), rs
+    assert np.allclose(ps, closed, atol=1e-9)
+    from pipeline.unfold import TOL, _FanNewton
+    newton = _FanNewton(s, zero, est, max_iterations=30, tolerance=1e-12, tol=TOL, psi_start=closed).run()
+    assert (newton.status == 1).all() and newton.iterations.max() <= 2
+
+
+def test_closed_form_newton_step_matches_the_eigendecomposition():
+    """n = 2 fans: the saddle-free Newton step -Q |Lambda|^-1 Q^T g in closed form equals the
+    one from LAPACK's eigh, for definite, indefinite and nearly singular Hessians."""
+    from pipeline.unfold import _newton_direction_2x2
+
+    rng = np.random.default_rng(5)
+    H = rng.normal(size=(600, 2, 2)) * rng.choice([1e-3, 1.0, 1e4], (600, 1, 1))
+    H = H + np.swapaxes(H, 1, 2)
+    H[:200] = H[:200] @ np.swapaxes(H[:200], 1, 2)                  # positive definite
+    H[200:300, 1, 1] = H[200:300, 0, 1] ** 2 / H[200:300, 0, 0]      # singular
+    H[300:320, 0, 1] = H[300:320, 1, 0] = 0.0                       # diagonal
+    g = rng.normal(size=(600, 2))
+    lam, Q = np.linalg.eigh(H)
+    lam = np.maximum(np.abs(lam), 1e-10 * np.maximum(np.abs(lam).max(-1, keepdims=True), 1.0))
+    ref = -np.einsum("pij,pj->pi", Q, np.einsum("pji,pj->pi", Q, g) / lam)
+    got = _newton_direction_2x2(H[:, 0, 0], H[:, 0, 1], H[:, 1, 1], g.T, 1e-10).T
+    assert np.allclose(got, ref, rtol=1e-7, atol=1e-12 * np.abs(ref).max())
+
+
+def test_line_search_batch_takes_the_same_steps():
+    """Trying several halvings per pass picks the step that halving one length at a time picks:
+    the same iterates, iterations and answers for every line_search_batch."""
+    from pipeline.unfold import Tolerances
+
+    rng = np.random.default_rng(8)
+    P, N = 16, 6
+    _, s, psi = _random_polygons(rng, P, N, jitter=0.3)
+    delta = rng.normal(0, 0.1, (P, N))
+    target = np.clip(psi + delta + rng.normal(0, 0.3, (P, N)), 0.05, 2 * np.pi - 0.05)  # far: backtracking
+    runs = [solve_fans(s, delta, target, tol=Tolerances(line_search_batch=k)) for k in (1, 3, 8)]
+    for th, ps, it, ok, rs in runs[1:]:
+        assert (it == runs[0][2]).all() and (ok == runs[0][3]).all()
+        assert np.allclose(th[ok], runs[0][0][ok], atol=1e-12)
+
+
+@pytest.mark.parametrize("sides", [[10.0, 10.0, 10.0, 10.0], [3.0, 4.0, 5.0, 6.0], [10.0, 12.0, 9.0, 11.0, 10.5],
+                                   [30.0, 8.0, 9.0, 7.0, 8.0], [20.0, 1.0, 1.0, 1.0, 18.5]])
+def test_cyclic_polygon_has_the_sides_and_a_circumcircle(sides):
+    """The fallback start for fans: the convex polygon through a circle with the given sides,
+    with its centre inside (regular-ish) or outside (one long side)."""
+    from pipeline.unfold import _cyclic_polygon
+
+    s = np.array([sides])
+    V = _cyclic_polygon(s)[0]
+    assert np.allclose(np.linalg.norm(np.roll(V, -1, 0) - V, axis=1), sides, rtol=1e-10)
+    R = np.linalg.norm(V, axis=1)
+    assert np.allclose(R, R[0], rtol=1e-12)
+    assert _shoelace(V) > 0 and (_interior_angles(V) < np.pi).all()
