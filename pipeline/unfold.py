@@ -364,27 +364,27 @@ def solve_quads(a, b, c, d, delta, target, *, max_iterations: int = 30, toleranc
     done = np.zeros(a.shape, bool)
     was_newton, last_step = np.zeros(len(a), bool), np.zeros(len(a))
     f1 = f2 = np.zeros(len(a))
-    for _ in range(max_iterations):
-        if not active.any():
-            break
-        # every row is evaluated (cheaper than gathering the active ones); the others keep x,
-        # and since x always lies in [lo, hi] their brackets only close in on it
-        f1, f2 = terms(x)                  # F'/2, F''/2
-        lo = np.where(f1 < 0, x, lo)
-        hi = np.where(f1 > 0, x, hi)
-        with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):       # f1 / f2: NaN where f2 = 0
+        for _ in range(max_iterations):
+            if not active.any():
+                break
+            # every row is evaluated (cheaper than gathering the active ones); the others keep x,
+            # and since x always lies in [lo, hi] their brackets only close in on it
+            f1, f2 = terms(x)                  # F'/2, F''/2
+            lo = np.where(f1 < 0, x, lo)
+            hi = np.where(f1 > 0, x, hi)
             newton = x - f1 / f2
-        good = (f2 > 0) & (newton >= lo) & (newton <= hi)          # False for NaN
-        xn = np.where(f1 == 0.0, x, np.where(good, newton, 0.5 * (lo + hi)))
-        step = np.abs(xn - x)
-        # converged: this step is within tolerance, or the next one will be (two Newton steps
-        # in a row shrinking at least linearly: next <= step^2 / previous step)
-        fin = (step <= tolerance) | (good & was_newton & (step * step <= tolerance * last_step))
-        was_newton, last_step = good, step
-        x = np.where(active, xn, x)
-        iters += active
-        done |= active & fin
-        active &= ~fin
+            good = (f2 > 0) & (newton >= lo) & (newton <= hi)          # False for NaN
+            xn = np.where(f1 == 0.0, x, np.where(good, newton, 0.5 * (lo + hi)))
+            step = np.abs(xn - x)
+            # converged: this step is within tolerance, or the next one will be (two Newton steps
+            # in a row shrinking at least linearly: next <= step^2 / previous step)
+            fin = (step <= tolerance) | (good & was_newton & (step * step <= tolerance * last_step))
+            was_newton, last_step = good, step
+            x = np.where(active, xn, x)
+            iters += active
+            done |= active & fin
+            active &= ~fin
     if not done.all():
         rest = ~done
         f1, f2 = f1.copy(), f2.copy()
@@ -423,49 +423,6 @@ def _tri_values(p, q, th):
     return np.abs(w), PI - np.angle(w) - TWO_PI * (th > PI), w
 
 
-def _tri_free(p, q, th):
-    """The fan triangle of `_tri_values` with the partials of lambda' = ln e and of alpha in
-    (lambda = ln p, th), for the chain rule through the fan.
-
-    ln w = ln e + i (pi - alpha) (mod 2 pi), and every partial comes from
-    z = d(ln w)/d(lambda) = p e^(i th) / w = 1 + q / w and y = z - z^2: d(ln w)/d th = i z,
-    d2/d lambda2 = y, d2/d lambda d th = i y, d2/d th2 = -y. Returns e, alpha and the partials
-    f (5, 2, R): rows d/d lambda, d/d th, d2/d lambda2, d2/d lambda d th, d2/d th2; columns
-    ln e (the real parts) and alpha (minus the imaginary parts).
-    """
-    e, al, w = _tri_values(p, q, th)
-    z = 1.0 + q / w
-    y = z - z * z
-    nz, ny = -z, -y
-    return e, al, np.array([[z.real, nz.imag], [nz.imag, nz.real], [y.real, ny.imag],
-                            [ny.imag, ny.real], [ny.real, y.imag]])
-
-
-def _chain(f, gl, hl, gg, i):
-    """Gradients (2, n, R) and Hessians (2, n, n, R) in theta of the two functions
-    f(lambda, theta_i) of `_tri_free`, lambda = ln p a function of theta_0 .. theta_(i-1) with
-    gradient gl (n, R), Hessian hl and gg = gl gl^T, from their partials f (5, 2, R)."""
-    f_l, f_t, f_ll, f_lt, f_tt = f
-    g = f_l[:, None] * gl
-    g[:, i] = f_t                    # gl[i] = 0: lambda does not depend on theta_i
-    h = f_ll[:, None, None] * gg + f_l[:, None, None] * hl
-    x = f_lt[:, None] * gl
-    h[:, i] += x
-    h[:, :, i] += x
-    h[:, i, i] = f_tt                # the terms above are 0 at (i, i)
-    return g, h
-
-
-def _chain_first(f, n):
-    """`_chain` for the first triangle, whose side p = s_(N-1) is fixed."""
-    R = f.shape[-1]
-    g = np.zeros((2, n, R))
-    h = np.zeros((2, n, n, R))
-    g[:, 0] = f[1]
-    h[:, 0, 0] = f[4]
-    return g, h
-
-
 def _last_triangle(p, q, r):
     """Last fan triangle (V_(N-1), V_(N-3), V_(N-2)) with sides p = |V_(N-3) V_(N-1)|, q = s_(N-3),
     r = s_(N-2): cos theta_(N-3) = A + B, A = p / 2q, B = (q^2 - r^2) / 2qp, and cos alpha_(N-3).
@@ -478,8 +435,13 @@ def _fan_jets(theta, s):
     """Polygon angles psi (N, R) of eqs. 13-16 with their gradients (N, n, R) and Hessians
     (N, n, n, R) in the n = N - 3 fan angles theta (n, R), rows last; s (N, R) the sides,
     s_k = |V_k V_(k+1)|. Also `feasible` (R,): the last triangle (V_(N-1), V_(N-3), V_(N-2))
-    exists. The fan is followed in lambda = ln |V_i V_(N-1)|, with the jets (value, gradient,
-    Hessian) of lambda and alpha of each triangle side by side (`_tri_free`, `_chain`)."""
+    exists. The fan is followed in lambda = ln |V_i V_(N-1)| = ln p: triangle i
+    (`_tri_values`) has w = V_(N-1) - V_(i+1) = p e^(i theta_i) - s_i = e^u - s_i with
+    u = lambda + i theta_i, and L = ln w = ln e + i (pi - alpha) (mod 2 pi) is a holomorphic
+    function of u with dL/du = z = 1 + s_i / w and d2L/du2 = y = z - z^2. So the jets (value,
+    gradient, Hessian in theta) of lambda' = ln e = Re L and of alpha = pi - Im L come from
+    those of u in complex arithmetic: grad L = z grad u, Hess L = y grad u grad u^T +
+    z Hess lambda (theta_i enters u linearly, and lambda does not depend on it)."""
     n, R = theta.shape
     N = n + 3
     psi = np.empty((N, R))
@@ -488,18 +450,34 @@ def _fan_jets(theta, s):
     psi[0] = theta[0]                                   # eq. 13
     gpsi[0, 0] = 1.0
     p = s[N - 1]
+    gu = np.zeros((n, R), complex)                      # gradient of u = lambda + i theta_i
+    gl = hl = None
     for i in range(n):
-        e, al, f = _tri_free(p, s[i], theta[i])
+        q = s[i]
+        w = p * np.exp(1j * theta[i]) - q
+        z = 1.0 + q / w
+        y = z - z * z
+        al = PI - np.angle(w) - TWO_PI * (theta[i] > PI)
+        p = np.abs(w)
         if i == 0:
-            g, h = _chain_first(f, n)
+            gu[0] = 1j
+            gL = z * gu
+            HL = np.zeros((n, n, R), complex)
+            HL[0, 0] = -y
+            gu[0] = 0.0
         else:
-            g, h = _chain(f, g[0], h[0], g[0][:, None] * g[0][None, :], i)
-        p = e
+            gu.real = gl
+            gu[i] += 1j
+            gL = z * gu
+            HL = y * (gu[:, None] * gu[None, :])
+            HL += z * hl
+            gu[i] = 0.0
+        gl, hl = gL.real, HL.real
         if i + 1 < n:                                   # eq. 14: psi_(i+1) = theta_(i+1) + alpha_i
             psi[i + 1] = theta[i + 1] + al
-            gpsi[i + 1] = g[1]
+            np.negative(gL.imag, out=gpsi[i + 1])
             gpsi[i + 1, i + 1] = 1.0
-            hpsi[i + 1] = h[1]
+            np.negative(HL.imag, out=hpsi[i + 1])
     # last triangle (eqs. 14 for N - 3, 15): sides p = e^lambda, q = s_(N-3), r = s_(N-2), and
     # d/d lambda = p d/dp: cos theta_(N-3) = A + B has derivatives A - B, A + B; cos alpha_(N-3)
     # has -p^2 / (q r) and twice that
@@ -507,13 +485,12 @@ def _fan_jets(theta, s):
     x, xa_l = np.array([A + B, xa]), -p * p / (s[N - 3] * s[N - 2])
     feasible = (np.abs(x) <= 1.0).all(0)                # the last triangle exists
     v, v_l, v_ll = _acos3(x, np.array([A - B, xa_l]), np.array([x[0], 2.0 * xa_l]))
-    gl, hl = g[0], h[0]
     psi[N - 3:N - 1] = v
     gpsi[N - 3:N - 1] = v_l[:, None] * gl
     hpsi[N - 3:N - 1] = v_ll[:, None, None] * (gl[:, None] * gl[None, :]) + v_l[:, None, None] * hl
     psi[N - 3] += al
-    gpsi[N - 3] += g[1]
-    hpsi[N - 3] += h[1]
+    gpsi[N - 3] -= gL.imag
+    hpsi[N - 3] -= HL.imag
     # eq. 16: psi_(N-1) = sum of the betas = (N - 2) pi - every other angle of the triangles
     psi[N - 1] = (N - 2) * PI - psi[:N - 1].sum(0)
     gpsi[N - 1] = -gpsi[:N - 1].sum(0)
@@ -634,21 +611,16 @@ def fan_initial(s, delta, target, psi_start=None):
 
 def _fan_through(s, psi, order, tol: Tolerances = TOL):
     """The first rotation in order (G, N) (`_labellings`) whose fan passes through the polygon
-    with angles psi (G, N) (its last triangle gives them back), and whether one does (G,)."""
+    with angles psi (G, N) (its last triangle gives them back), and whether one does (G,).
+    Every rotation of every polygon is tried in one `_fan_chain` call (G N rows)."""
     G, N = s.shape
-    roll = order[:, 0].copy()
-    fits = np.zeros(G, bool)
-    todo = np.arange(G)
-    for r in range(N):
-        gather = (np.arange(N)[None, :] + order[todo, r][:, None]) % N
-        at = (todo[:, None], gather)
-        last = _fan_chain(s[at], psi[at])[1]
-        ok = np.abs(last - psi[at][:, N - 3:N - 1]).max(1) <= tol.start_match   # False for NaN
-        roll[todo[ok]] = order[todo[ok], r]
-        fits[todo[ok]] = True
-        todo = todo[~ok]
-        if not len(todo):
-            break
+    gather = ((np.arange(N)[None, None, :] + order[:, :, None]) % N).reshape(G * N, N)
+    at = (np.repeat(np.arange(G), N)[:, None], gather)
+    s_at, psi_at = s[at], psi[at]
+    last = _fan_chain(s_at, psi_at)[1]
+    ok = (np.abs(last - psi_at[:, N - 3:N - 1]).max(1) <= tol.start_match).reshape(G, N)   # False for NaN
+    fits = ok.any(1)
+    roll = np.where(fits, order[np.arange(G), ok.argmax(1)], order[:, 0])
     return roll, fits
 
 
@@ -809,12 +781,11 @@ class _FanNewton:
         """Trial points for the running rows; the first that passes Armijo (with slack for
         round-off in F) and feasibility is taken. Returns the rows that finished."""
         tol, K = self.tol, self.tol.line_search_batch
-        run = self.running
+        running = self.status == _RUNNING
+        run = np.flatnonzero(running)
         h = self.halvings[run]
         if not h.any():                                     # full steps only, the usual case
-            owner, one, many, t = run, run, run[:0], 1.0
-            if len(run) == len(self.halvings):              # every row: views, no gathers
-                owner = slice(None)
+            return self._full_steps(running, run)
         else:
             one, many = run[h == 0], run[h > 0]
             owner = np.concatenate([one, np.repeat(many, K)])
@@ -856,6 +827,42 @@ class _FanNewton:
         failed = tried[~passed]
         self.halvings[failed] += np.where(self.halvings[failed] == 0, 1, K)
         stuck = failed[self.halvings[failed] >= tol.line_search_steps]
+        self.iterations[stuck] += 1
+        self.status[stuck] = _STUCK
+        return np.concatenate([finished, stuck])
+
+    def _full_steps(self, running, run):
+        """`_line_search` where every running row tries its full step: every row is evaluated
+        (the values do not depend on the other rows; cheaper than gathering the running ones)
+        and the running rows that pass take their trial point."""
+        tol = self.tol
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):   # rows not running
+            F, g, H, psi, gpsi, feasible = _fan_eval(self.theta + self.direction, self.s, self.d)
+            F0 = self.F
+            ok = feasible & (F <= F0 + tol.armijo * self.slope + tol.roundoff * F0 + 1e-300)
+        ok &= running
+        if ok.all():
+            rows, theta = run, self.theta + self.direction
+            self.theta, self.F, self.g, self.H, self.psi, self.gpsi = theta, F, g, H, psi, gpsi
+        else:
+            rows = np.flatnonzero(ok)
+            self.theta[:, rows] += self.direction[:, rows]
+            self.F[rows], self.g[:, rows], self.H[:, :, rows] = F[rows], g[:, rows], H[:, :, rows]
+            self.psi[:, rows], self.gpsi[:, :, rows] = psi[:, rows], gpsi[:, :, rows]
+        self.iterations[rows] += 1
+        moved = self.size[rows]
+        self.last_step[rows] = moved
+        done = moved <= self.tolerance                      # a short step after halvings
+        out = ~done & (self.iterations[rows] >= self.max_iterations)
+        self.status[rows[done]] = _CONVERGED
+        self.status[rows[out]] = _MAX_ITER
+        self.new_direction[rows[~(done | out)]] = True
+        finished = rows[done | out]
+        if len(rows) == len(run):
+            return finished
+        failed = run[~ok[run]]
+        self.halvings[failed] = 1                           # halvings were 0
+        stuck = failed if tol.line_search_steps <= 1 else failed[:0]
         self.iterations[stuck] += 1
         self.status[stuck] = _STUCK
         return np.concatenate([finished, stuck])
@@ -1030,6 +1037,8 @@ class _Attempts:
         # that, a solution at the bound is the best there is
         excess = np.abs((tgt - dlt).sum(1) - (N - 2) * PI)
         self.floor_safe = (excess < PI) & (self.floor < (TWO_PI - excess) ** 2 / N)
+        j = np.arange(A)
+        self.counts = ((j[None, :] <= j[:, None]) & (j >= extra)[None])[None]   # (1, k, j): j of 0..k
 
     def record(self, poly, att, psi, iterations, ok, reasons):
         """Attempts att (R,) of polygons poly (R,) ended with angles psi (R, N) (patch order)."""
@@ -1056,10 +1065,8 @@ class _Attempts:
         done, good = self.done[poly] | self.may_run, self.good[poly]
         F = np.where(good, self.F[poly], np.inf)
         best = np.minimum.accumulate(F, 1)                          # (g, k): best of 0..k
-        j = np.arange(F.shape[1])
         limit = best + self.tol.same_minimum * best + 1e-24         # the same minimum as that
-        hits = ((F[:, None, :] <= limit[:, :, None]) & (j[None, :] <= j[:, None])[None]
-                & (j >= self.extra)[None, None]).sum(-1)            # (g, k): of 0..k
+        hits = ((F[:, None, :] <= limit[:, :, None]) & self.counts).sum(-1)   # (g, k): of 0..k
         floor = self.floor[poly]
         stop = np.isfinite(best) & ((best <= floor[:, None]) | (hits >= 2))
         in_order = (stop & np.logical_and.accumulate(done, 1)).any(1)
@@ -1132,6 +1139,7 @@ def _solve_fan_attempts(attempts, poly, plan, first, *, s, dlt, tgt, lead=0, qui
     rows = [np.concatenate(x) for x in zip(*(part[1] for part in parts))]   # polygon, attempt,
     newton = _FanNewton(*problem[:3], psi_start=problem[3], **kw)            # gather, mirror
     settled = np.zeros(len(s), bool)
+    est = tgt - dlt
 
     def join(polys):
         """The attempts after the lead ones, for polygons polys; returns their failed starts."""
@@ -1145,10 +1153,10 @@ def _solve_fan_attempts(attempts, poly, plan, first, *, s, dlt, tgt, lead=0, qui
     while True:
         if len(done):
             p = rows[0][done]
-            psi = _attempt_angles(newton.psi[:, done].T, rows[2][done], rows[3][done], tgt[p] - dlt[p])
+            psi = _attempt_angles(newton.psi[:, done].T, rows[2][done], rows[3][done], est[p])
             attempts.record(p, rows[1][done], psi, newton.iterations[done],
                             newton.status[done] == _CONVERGED, newton.reasons(done))
-            changed = np.unique(p)
+            changed = np.flatnonzero(np.bincount(p, minlength=len(s)))     # np.unique(p)
             settled[changed] = attempts.settled(changed)
             newton.stop(np.flatnonzero(settled[rows[0]]))
         if passes == 1 and len(later):
@@ -1262,10 +1270,12 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
     if P == 0:
         raise ValueError("unfold needs at least one patch")
     # one row per edge occurrence, patch by patch
-    n_of = np.array([p.n for p in patches])
+    # per patch: id, sides, corners, 3D area; per corner: edge id, direction, target (one pass)
+    ids, sides_of, n_of, a3 = (np.array(x) for x in zip(*[(p.id, p.sides, len(p.edges), p.area_3d_mm2) for p in patches]))
     occ_edge = flat.rows(np.concatenate([p.edge_ids for p in patches]))
     occ_rev = np.concatenate([p.edge_reversed for p in patches])
-    occ_start = np.concatenate([[0], np.cumsum(n_of)])
+    occ_start = np.zeros(P + 1, int)
+    np.cumsum(n_of, out=occ_start[1:])
     M = len(occ_edge)
     targets = np.concatenate([p.corner_targets for p in patches])
     chord_c = flat.chord[occ_edge] @ np.array([1.0, 1j])     # chords as complex numbers
@@ -1324,7 +1334,6 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
         more = f" (and {len(failures) - 20} more)" if len(failures) > 20 else ""
         raise GeometryError(f"unfold: {len(failures)} of {P} patches failed: {lines}{more}")
     good_occ = np.repeat(conv, n_of)
-    a3 = np.array([p.area_3d_mm2 for p in patches])
     if conv.any():
         e_ave = float(err_deg[good_occ].mean())
         e_max = float(err_deg[good_occ].max())
@@ -1335,7 +1344,7 @@ def unfold(patches: Sequence[Patch], flat: FlatEdges, *, max_iterations: int = 3
         e_ave = e_max = e_area = e_area_abs = math.nan
     newton = n_of >= 4
     it_ave = float(iters[newton].mean()) if newton.any() else 0.0
-    return Quads(ids=np.array([p.id for p in patches]), sides=np.array([p.sides for p in patches]),
+    return Quads(ids=ids, sides=sides_of,
                  corner_start=occ_start, corners=_as_xy(corner_c), omega=omega, target=targets,
                  angle_error_deg=err_deg, outline=placed, outline_start=pt_start, edge_start=edge_start,
                  area_2d=area2d, area_3d=a3, iterations=iters, converged=conv, reasons=tuple(reasons),
@@ -1360,18 +1369,17 @@ def _place_outlines(flat, occ_edge, occ_rev, occ_start, chord_c, corner_c):
     m_all = flat.starts[occ_edge + 1] - start
     m_use = m_all - 1                                        # drop each edge's last point
     offs = np.concatenate([[0], np.cumsum(m_use)])
-    owner = np.repeat(np.arange(M), m_use)                   # edge occurrence of every point
     # sample index of every outline point, as a running sum of +-1 steps: forward from the
     # first sample, or back from the last; each occurrence jumps to its own first sample
     first = np.where(occ_rev, start + m_all - 1, start)
     way = np.where(occ_rev, -1, 1)
-    src = way[owner]
+    src = np.repeat(way, m_use)                              # per point, by its edge occurrence
     used = m_use > 0
     first, last = first[used], (first + way * (m_use - 1))[used]
     src[offs[:-1][used]] = first - np.concatenate([[0], last[:-1]])
     placed = flat.points_complex[np.cumsum(src, out=src)]
-    placed *= turn[owner]
-    placed += (corner_c - shift * turn)[owner]
+    placed *= np.repeat(turn, m_use)
+    placed += np.repeat(corner_c - shift * turn, m_use)
     pt_start = offs[occ_start]
     edge_start = offs[:-1] - np.repeat(pt_start[:-1], np.diff(occ_start))
     return _as_xy(placed), pt_start, edge_start

@@ -866,3 +866,51 @@ def test_cyclic_polygon_has_the_sides_and_a_circumcircle(sides):
     R = np.linalg.norm(V, axis=1)
     assert np.allclose(R, R[0], rtol=1e-12)
     assert _shoelace(V) > 0 and (_interior_angles(V) < np.pi).all()
+
+
+def test_fan_through_picks_the_first_rotation_in_order_that_fits():
+    """Every rotation of every polygon is tried at once; the answer is the one of trying them in
+    order one at a time: the first whose fan passes through the given angles, else the first."""
+    from pipeline.unfold import TOL, _fan_chain, _fan_through
+
+    rng = np.random.default_rng(21)
+    for N in (5, 6, 7):
+        P = 24
+        V, s, psi = _random_polygons(rng, P, N, jitter=0.35)
+        psi = psi.copy()
+        psi[::3] += rng.normal(0, 0.3, (len(psi[::3]), N))        # angles of no closed polygon
+        order = np.argsort(rng.random((P, N)), 1)
+        roll, fits = _fan_through(s, psi, order)
+        for k in range(P):
+            want, found = order[k, 0], False
+            for r in order[k]:
+                g = (np.arange(N) + r) % N
+                last = _fan_chain(s[k:k + 1, g], psi[k:k + 1, g])[1][0]
+                if np.abs(last - psi[k, g][N - 3:N - 1]).max() <= TOL.start_match:
+                    want, found = r, True
+                    break
+            assert roll[k] == want and fits[k] == found
+        assert fits[1::3].all() and not fits[::3].all()
+
+
+def test_fan_newton_stopped_rows_do_not_change_the_others():
+    """Full steps evaluate every row at once, running or not; rows stopped on the way (settled
+    polygons) leave the iterates of the others exactly as they are without them."""
+    from pipeline.unfold import TOL, _CONVERGED, _FanNewton
+
+    rng = np.random.default_rng(22)
+    P, N = 12, 6
+    _, s, psi = _random_polygons(rng, P, N, jitter=0.3)
+    delta = rng.normal(0, 0.05, (P, N))
+    target = psi + delta + rng.normal(0, 0.05, (P, N))
+    kw = dict(max_iterations=30, tolerance=1e-12, tol=TOL)
+    ref = _FanNewton(s, delta, target, **kw).run()
+    newton = _FanNewton(s, delta, target, **kw)
+    newton.step()
+    newton.stop(np.arange(0, P, 2))
+    newton.run()
+    keep = np.arange(1, P, 2)
+    assert (newton.status[keep] == ref.status[keep]).all() and (ref.status == _CONVERGED).all()
+    assert (newton.iterations[keep] == ref.iterations[keep]).all()
+    assert np.array_equal(newton.theta[:, keep], ref.theta[:, keep])
+    assert np.array_equal(newton.F[keep], ref.F[keep])
