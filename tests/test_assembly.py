@@ -9,10 +9,11 @@ import pytest
 from pipeline.assembly import (TwinQuad, bend, kabsch, reconstruct, signed_distances, write_ply)
 from pipeline.flatten import flatten_edges
 from pipeline.geometry.analytic import DupinCyclide, Ellipsoid
-from pipeline.geometry.surface import Derivatives, Domain, Surface
+from pipeline.geometry.surface import Domain
 from pipeline.patch_types import iso_grid_patches, unique_edges
 from pipeline.strips import build_strips, strips_stage, write_strips_files
 from pipeline.unfold import unfold
+from tests.developable import Cylinder
 
 
 def test_kabsch_recovers_a_known_motion():
@@ -60,32 +61,12 @@ def test_signed_distances_recover_offsets(surface):
     assert np.abs(got - h).max() < 1e-6
 
 
-class Cylinder(Surface):
-    """r = (R cos u, R sin u, v): circles (kappa = -1/R, outward normal) and straight rulings."""
-    name = "cylinder"
-    periodic = (True, False)
-
-    def __init__(self, R: float, height: float):
-        self.R = R
-        self.domain = Domain(0.0, 2 * math.pi, 0.0, height)
-
-    def _evaluate(self, u, v, order):
-        c, s, z, R = np.cos(u), np.sin(u), np.zeros_like(u), self.R
-        st = lambda a, b, cc: np.stack([a, b, cc], -1)  # noqa: E731
-        d = dict(r=st(R * c, R * s, v), r_u=st(-R * s, R * c, z), r_v=st(z, z, z + 1))
-        if order >= 2:
-            d.update(r_uu=st(-R * c, -R * s, z), r_uv=st(z, z, z), r_vv=st(z, z, z))
-        if order >= 3:
-            d.update(r_uuu=st(R * s, -R * c, z), r_uuv=st(z, z, z), r_uvv=st(z, z, z), r_vvv=st(z, z, z))
-        return Derivatives(**d)
-
-
 def test_twin_of_a_developable_surface():
     """On a cylinder the strips along the circles bend exactly onto it (E_D at round-off),
     while the quads of the ruling strips stay straight across the bend: their deviation is the
     sagitta R (1 - cos(du / 2)) of a quad's width."""
     R, cells = 40.0, 12
-    s = Cylinder(R, 60.0)
+    s = Cylinder(R, Domain(0.0, 2 * math.pi, 0.0, 60.0), periodic=(True, False))
     us = np.linspace(0, 2 * np.pi, cells, endpoint=False)
     patches = iso_grid_patches(s, us, [0.0, 20.0, 40.0, 60.0], kinds=("max", "min"))  # circles: max
     flat = flatten_edges(s, unique_edges(patches))

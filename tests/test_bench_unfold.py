@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))   # bench/ is no
 
 from bench import unfold_baselines as ub  # noqa: E402
 from bench.bench_unfold import config_model  # noqa: E402
-from pipeline.geometry.surface import Derivatives, Domain, Surface  # noqa: E402
 from pipeline.patch_types import iso_grid_patches  # noqa: E402
+from tests.developable import Cylinder  # noqa: E402
 from pipeline.unfold import fan_angles, quad_angles, unfold  # noqa: E402
 
 
@@ -179,29 +179,11 @@ def test_lscm_on_hood_patches_keeps_lengths_within_5_percent(model):
     assert res.mesh_area_err_pct < 0.1 and math.isfinite(res.e_area_pct)
 
 
-class _Cylinder(Surface):
-    """r = (R cos u, R sin u, v), outward normal; developable."""
-    name = "cylinder"
-    domain = Domain(-math.pi, math.pi, -500.0, 500.0)
-
-    def __init__(self, R: float):
-        self.R = R
-
-    def _evaluate(self, u, v, order):
-        R = self.R
-        cu, su, z, o = np.cos(u), np.sin(u), np.zeros_like(u), np.ones_like(u)
-        zero = np.zeros((len(u), 3))
-        d = {"r": np.c_[R * cu, R * su, v], "r_u": np.c_[-R * su, R * cu, z], "r_v": np.c_[z, z, o]}
-        if order >= 2:
-            d.update(r_uu=np.c_[-R * cu, -R * su, z], r_uv=zero, r_vv=zero)
-        return Derivatives(**d)
-
-
 def test_lscm_is_exact_on_a_developable_patch():
     """A cylinder patch (developable): LSCM keeps lengths, areas and angles to the mesh's
     accuracy, so the figures measure the method, not the measuring."""
     pytest.importorskip("igl")
-    surf = _Cylinder(40.0)
+    surf = Cylinder(40.0)
     patch = iso_grid_patches(surf, [0.0, 1.0], [0.0, 40.0], samples=33)[0]
     meshes = ub.build_meshes(surf, [patch], target_vertices=150)
     res = ub.mesh_unfold([patch], meshes, "lscm")

@@ -15,8 +15,8 @@ from pipeline.errors import GeometryError
 from pipeline.flatten import corner_angles, flatten_edges, split_edge
 from pipeline.geometry.analytic import DupinCyclide
 from pipeline.geometry.diffgeo import gaussian_curvature
-from pipeline.geometry.surface import Derivatives, Domain, Surface
 from pipeline.patch_types import Edge, Patch, iso_grid_patches, unique_edges
+from tests.developable import Cylinder, Plane
 from pipeline.unfold import (
     fan_angles,
     fan_f_ang,
@@ -33,42 +33,6 @@ PAPER_CYCLIDE = {"patches": 224, "e_ang_ave_deg": 1.60, "e_ang_max_deg": 3.58, "
 
 
 # ---------------------------------------------------------------- test-local surfaces
-
-class Plane(Surface):
-    """r = (u, v, 0): (u, v) are plane coordinates in mm, normal +z."""
-    name = "plane"
-    domain = Domain(-1e3, 1e3, -1e3, 1e3)
-
-    def _evaluate(self, u, v, order):
-        z, o = np.zeros_like(u), np.ones_like(u)
-        zero = np.zeros((len(u), 3))
-        d = {"r": np.c_[u, v, z], "r_u": np.c_[o, z, z], "r_v": np.c_[z, o, z]}
-        if order >= 2:
-            d.update(r_uu=zero, r_uv=zero, r_vv=zero)
-        if order >= 3:
-            d.update(r_uuu=zero, r_uuv=zero, r_uvv=zero, r_vvv=zero)
-        return Derivatives(**d)
-
-
-class Cylinder(Surface):
-    """r = (R cos u, R sin u, v), outward normal; developable, developed by (x, y) = (R u, v)."""
-    name = "cylinder"
-    domain = Domain(-math.pi, math.pi, -500.0, 500.0)
-
-    def __init__(self, R: float):
-        self.R = R
-
-    def _evaluate(self, u, v, order):
-        R = self.R
-        cu, su, z, o = np.cos(u), np.sin(u), np.zeros_like(u), np.ones_like(u)
-        zero = np.zeros((len(u), 3))
-        d = {"r": np.c_[R * cu, R * su, v], "r_u": np.c_[-R * su, R * cu, z], "r_v": np.c_[z, z, o]}
-        if order >= 2:
-            d.update(r_uu=np.c_[-R * cu, -R * su, z], r_uv=zero, r_vv=zero)
-        if order >= 3:
-            d.update(r_uuu=np.c_[R * su, -R * cu, z], r_uuv=zero, r_uvv=zero, r_vvv=zero)
-        return Derivatives(**d)
-
 
 PLANE = Plane()
 CYL = Cylinder(40.0)
