@@ -397,86 +397,76 @@ class _FanNewton:
         h = self.halvings[run]
         if not h.any():                                     # full steps only, the usual case
             return self._full_steps(running, run)
-        else:
-            one, many = run[h == 0], run[h > 0]
-            owner = np.concatenate([one, np.repeat(many, K)])
-            j = np.concatenate([np.zeros(len(one), int), np.tile(np.arange(K), len(many))])
-            t = 0.5 ** (self.halvings[owner] + j)
+        # rows without halvings try their full step, the others K halvings at once
+        one, many = run[h == 0], run[h > 0]
+        owner = np.concatenate([one, np.repeat(many, K)])
+        j = np.concatenate([np.zeros(len(one), int), np.tile(np.arange(K), len(many))])
+        t = 0.5 ** (self.halvings[owner] + j)
         theta = self.theta[:, owner] + t * self.direction[:, owner]
         F, g, H, psi, gpsi, feasible = _fan_eval(theta, self.s[:, owner], self.d[:, owner])
         F0 = self.F[owner]
         ok = feasible & (F <= F0 + tol.armijo * t * self.slope[owner] + tol.roundoff * F0 + 1e-300)
-        if len(many):
-            ok &= self.halvings[owner] + j < tol.line_search_steps
-            ok_many = ok[len(one):].reshape(len(many), K)
-            passed = np.concatenate([ok[:len(one)], ok_many.any(1)])
-            trial = np.concatenate([np.arange(len(one)), len(one) + K * np.arange(len(many)) + ok_many.argmax(1)])
-            tried = np.concatenate([one, many])
-            t = t[trial]
-        else:
-            passed, trial, tried = ok, np.arange(len(one)), one
-        if passed.all() and not len(many):                  # every trial column, in row order
-            rows, trial = one, slice(None)
-        else:
-            rows, trial = tried[passed], trial[passed]
-        if len(many):
-            t = t[passed]
+        ok &= self.halvings[owner] + j < tol.line_search_steps
+        ok_many = ok[len(one):].reshape(len(many), K)
+        passed = np.concatenate([ok[:len(one)], ok_many.any(1)])
+        trial = np.concatenate([np.arange(len(one)), len(one) + K * np.arange(len(many)) + ok_many.argmax(1)])
+        tried = np.concatenate([one, many])
+        rows, trial = tried[passed], trial[passed]
+        t = t[trial]
         self.theta[:, rows], self.F[rows], self.g[:, rows], self.H[:, :, rows] = (
             theta[:, trial], F[trial], g[:, trial], H[:, :, trial])
         self.psi[:, rows], self.gpsi[:, :, rows] = psi[:, trial], gpsi[:, :, trial]
-        self.iterations[rows] += 1
         moved = t * self.size[rows]
-        self.last_step[rows] = np.where(t == 1.0, moved, 0.0) if len(many) else moved
-        done = moved <= self.tolerance                      # a short step after halvings
-        out = ~done & (self.iterations[rows] >= self.max_iterations)
-        self.status[rows[done]] = _CONVERGED
-        self.status[rows[out]] = _MAX_ITER
-        self.new_direction[rows[~(done | out)]] = True
-        finished = rows[done | out]
+        finished = self._stepped(rows, moved, np.where(t == 1.0, moved, 0.0))
         if len(rows) == len(tried):
             return finished
         failed = tried[~passed]
         self.halvings[failed] += np.where(self.halvings[failed] == 0, 1, K)
-        stuck = failed[self.halvings[failed] >= tol.line_search_steps]
-        self.iterations[stuck] += 1
-        self.status[stuck] = _STUCK
-        return np.concatenate([finished, stuck])
+        return np.concatenate([finished, self._stuck(failed[self.halvings[failed] >= tol.line_search_steps])])
 
     def _full_steps(self, running, run):
         """`_line_search` where every running row tries its full step: every row is evaluated
         (the values do not depend on the other rows; cheaper than gathering the running ones)
         and the running rows that pass take their trial point."""
         tol = self.tol
+        theta = self.theta + self.direction
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):   # rows not running
-            F, g, H, psi, gpsi, feasible = _fan_eval(self.theta + self.direction, self.s, self.d)
+            F, g, H, psi, gpsi, feasible = _fan_eval(theta, self.s, self.d)
             F0 = self.F
             ok = feasible & (F <= F0 + tol.armijo * self.slope + tol.roundoff * F0 + 1e-300)
         ok &= running
         if ok.all():
-            rows, theta = run, self.theta + self.direction
+            rows = run
             self.theta, self.F, self.g, self.H, self.psi, self.gpsi = theta, F, g, H, psi, gpsi
         else:
             rows = np.flatnonzero(ok)
-            self.theta[:, rows] += self.direction[:, rows]
+            self.theta[:, rows] = theta[:, rows]
             self.F[rows], self.g[:, rows], self.H[:, :, rows] = F[rows], g[:, rows], H[:, :, rows]
             self.psi[:, rows], self.gpsi[:, :, rows] = psi[:, rows], gpsi[:, :, rows]
-        self.iterations[rows] += 1
         moved = self.size[rows]
-        self.last_step[rows] = moved
+        finished = self._stepped(rows, moved, moved)
+        if len(rows) == len(run):
+            return finished
+        failed = run[~ok[run]]
+        self.halvings[failed] = 1                           # halvings were 0
+        return np.concatenate([finished, self._stuck(failed if tol.line_search_steps <= 1 else failed[:0])])
+
+    def _stepped(self, rows, moved, last_step):
+        """Book a taken step of length `moved` for rows; returns those that finished."""
+        self.iterations[rows] += 1
+        self.last_step[rows] = last_step
         done = moved <= self.tolerance                      # a short step after halvings
         out = ~done & (self.iterations[rows] >= self.max_iterations)
         self.status[rows[done]] = _CONVERGED
         self.status[rows[out]] = _MAX_ITER
         self.new_direction[rows[~(done | out)]] = True
-        finished = rows[done | out]
-        if len(rows) == len(run):
-            return finished
-        failed = run[~ok[run]]
-        self.halvings[failed] = 1                           # halvings were 0
-        stuck = failed if tol.line_search_steps <= 1 else failed[:0]
-        self.iterations[stuck] += 1
-        self.status[stuck] = _STUCK
-        return np.concatenate([finished, stuck])
+        return rows[done | out]
+
+    def _stuck(self, rows):
+        """Rows whose line search ran out of halvings."""
+        self.iterations[rows] += 1
+        self.status[rows] = _STUCK
+        return rows
 
     def run(self):
         while len(self.running):
