@@ -223,24 +223,13 @@ def _corner_angle(P, sides, k):
 
 
 def _grid_mesh_baseline(method: str, surface, cells, n: int):
-    import igl
-
     errs, a2, a3, len_err = [], 0.0, 0.0, []
     t0 = time.perf_counter()
     results = []
     for (u0, u1, v0, v1) in cells:
         X, F, corners, sides = _grid_mesh(surface, u0, u1, v0, v1, n)
-        b = np.array(corners[:2], dtype=np.int64)
-        bc = np.array([[0.0, 0.0], [np.linalg.norm(X[corners[1]] - X[corners[0]]), 0.0]])
-        uv, _ = igl.lscm(X, F, b, bc)
-        ring = np.concatenate([s[:-1] for s in sides])
-        uv = uv * ub.perimeter_scale(X, uv, ring)
-        if method == "arap":
-            data = igl.ARAPData()
-            data.max_iter = ARAP_ITERATIONS
-            data.with_dynamics = True
-            igl.arap_precomputation(X, F, 2, np.zeros(0, dtype=np.int32), data)
-            uv = igl.arap_solve(np.zeros((0, 2)), data, uv)
+        ring = np.concatenate([s[:-1] for s in sides])            # corner 1 at len(side 0) - 1
+        uv = ub.flatten_mesh(X, F, ring, [0, len(sides[0]) - 1], method, ARAP_ITERATIONS)
         results.append((X, F, sides, uv))
     seconds = time.perf_counter() - t0
     for X, F, sides, uv in results:
