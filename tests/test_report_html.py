@@ -95,16 +95,11 @@ class _Checker(HTMLParser):
         self.tags: list[str] = []
 
     def handle_starttag(self, tag, attrs):
-        a = dict(attrs)
-        self.tags.append(tag)
-        if "id" in a:
-            self.ids.append(a["id"])
-        if tag == "img":
-            self.imgs.append(a)
+        self.handle_startendtag(tag, attrs)
         if tag not in VOID:
             self.stack.append(tag)
 
-    def handle_startendtag(self, tag, attrs):
+    def handle_startendtag(self, tag, attrs):       # <tag/>: nothing to close
         a = dict(attrs)
         self.tags.append(tag)
         if "id" in a:
