@@ -1357,5 +1357,8 @@ def build_net(surface: Surface, net_cfg, console=None, *, tracer: Tracer | None 
     net = Net(tuple(lines), tracer.umbilics_uv, tracer.umbilics_xyz, surface.name)
     from .net import edit_net
     net = edit_net(net, surface, add=net_cfg.add, delete=net_cfg.delete, tracer=tracer)
+    if not net.lines:
+        raise GeometryError(f"net: no lines (rows {net_cfg.rows} and cols {net_cfg.cols} seed none, "
+                            f"net.add adds none); raise rows or cols, or add seeds with net.add")
     uv, xyz = tracer.umbilics_of(net.lines)
     return Net(net.lines, uv, xyz, surface.name)

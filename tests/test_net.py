@@ -191,3 +191,12 @@ def test_plot_net_writes_a_png(tmp_path, surface):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     elev, azim = view_angles(surface)
     assert 0 < elev < 90 and -180 <= azim <= 180
+
+
+def test_a_net_without_lines_says_which_fields_to_change():
+    from pipeline.config import NetConfig
+    from pipeline.errors import GeometryError
+    from pipeline.geometry.analytic import Ellipsoid
+    from pipeline.tracing import build_net
+    with pytest.raises(GeometryError, match=r"net: no lines \(rows 1 and cols 1 .*net\.add"):
+        build_net(Ellipsoid(80.0, 60.0, 40.0), NetConfig(rows=1, cols=1))
